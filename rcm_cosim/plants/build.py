@@ -104,9 +104,7 @@ def _checkout_root() -> Path | None:
 
 def _named_values() -> dict[str, Any]:
     """Named start values a variable table may refer to by string (the LWR4+ parameter table)."""
-    values: dict[str, Any] = {name: arr.tolist() for name, arr in lwr4plus.c_arrays().items()}
-    values["LWR_TOOL_LENGTH"] = float(lwr4plus.LWR4PLUS.tool_length)
-    return values
+    return lwr4plus.named_values()
 
 
 def _generators() -> dict[str, Any]:
