@@ -1,6 +1,7 @@
 """Tests of rcm_cosim.model.robot: FK against the DH chain, Jacobians against finite differences."""
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from rcm_cosim.model import lwr4plus
@@ -162,3 +163,42 @@ def test_missing_jacobians_are_reported(rb, data):
         R.rcm_jacobian(k, [0.5, 0.0, 0.2])
     with pytest.raises(ValueError, match="jacobians=True"):
         _ = k.J_axis
+
+
+# ---------------------------------------------------------------- a Pinocchio model of any parameter set
+
+
+def test_load_arm_of_the_nominal_table_equals_the_shipped_urdf():
+    shipped, built = R.load(), R.load_arm(lwr4plus.LWR4PLUS)
+    q = random_q(SEED)
+    np.testing.assert_array_equal(R.mass_matrix(shipped, shipped.new_data(), q),
+                                  R.mass_matrix(built, built.new_data(), q))
+    np.testing.assert_array_equal(R.gravity_torque(shipped, shipped.new_data(), q),
+                                  R.gravity_torque(built, built.new_data(), q))
+    np.testing.assert_allclose(R.forward(built, built.new_data(), q)[2], R.forward(shipped, shipped.new_data(), q)[2],
+                               atol=1e-14)
+
+
+def test_load_arm_carries_the_plant_links():
+    plant = lwr4plus.ELASTIC
+    rob = R.load_arm(plant, tool_length=0.3)
+    assert rob.tool_length == 0.3 and R.load_arm(plant).tool_length == plant.arm.tool_length
+    for i, link in enumerate(plant.links, start=1):
+        inertia = rob.model.inertias[i]
+        assert inertia.mass == pytest.approx(link.mass, rel=1e-15)
+        # Pinocchio's lever in joint frame i (= DH frame i-1 turned by q_i) maps back to DH frame i
+        tail = lwr4plus.dh_transform(link, 0.0)
+        np.testing.assert_allclose(tail[:3, :3].T @ (inertia.lever - tail[:3, 3]), link.com, atol=1e-15)
+        np.testing.assert_allclose(tail[:3, :3].T @ inertia.inertia @ tail[:3, :3], link.inertia, atol=1e-15)
+    with pytest.raises(ValueError, match="tool_length"):
+        R.load_arm(plant, tool_length=-1.0)
+
+
+def test_mass_matrix_is_symmetric_and_is_the_kinetic_energy():
+    rob = R.load_arm(lwr4plus.ELASTIC)
+    data = rob.new_data()
+    q, qd = random_q(SEED + 1), np.random.default_rng(2).normal(size=7)
+    M = R.mass_matrix(rob, data, q)
+    np.testing.assert_array_equal(M, M.T)
+    # independent: Pinocchio's kinetic energy from the joint velocities, 1/2 qd^T M qd
+    assert 0.5 * qd @ M @ qd == pytest.approx(pin.computeKineticEnergy(rob.model, rob.new_data(), q, qd), rel=1e-12)

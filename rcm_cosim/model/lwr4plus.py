@@ -1,7 +1,17 @@
 """The one parameter table of the KUKA LWR4+ arm, and the generators that turn it into a URDF (read by
-Pinocchio) and into the C model's parameters (compiled into the LWR4plus FMU).
+Pinocchio) and into the C models' parameters (compiled into the LWR4plus and LWR4plusElastic FMUs).
 
-Every number about the arm is typed here and only here.
+Every number about the arm is typed here and only here. Two sets:
+
+* :data:`LWR4PLUS`, the nominal table (below): the controller's model (IK, feedforward, gravity) and
+  the ``ideal`` plant profile. Its numbers do not change.
+* :data:`ELASTIC`, the realistic plant (``lwr4plus`` profile, section "the realistic plant set"): the
+  same kinematics and limits, Gaz16's identified links (inertias repaired to be physically
+  consistent), elastic joints with reflected rotor inertia and motor-side friction, and the joint
+  controller's, FRI's and sensors' settings; every value's source or assumption is in
+  :data:`PROVENANCE`. :func:`perturbed` draws a seeded model mismatch of its inertial and friction
+  parameters; :func:`fmu_link_parameters` turns a set into LWR4plusElastic start values.
+  docs/realistic-plant.md has the research behind each number, docs/plants.md the summary.
 
 Sources
 -------
@@ -372,8 +382,7 @@ GAZ16_RAW = (
 )
 # Gaz's DH has d7 = 0 (frame 7 at the wrist centre); ours has d7 = 0.078 m (frame 7 at the flange), same
 # orientation: link 7's centre of mass moves by -0.078 m along z7 (docs/realistic-plant.md sec. 1.3).
-GAZ16_D7 = 0.0
-_D7_SHIFT = -0.078  # m, = GAZ16_D7 - d7 of [DH]
+_D7_SHIFT = -0.078  # m: Gaz's d7 (0) minus d7 of [DH]
 
 _MOMENT_FLOOR = 1e-5  # kg m^2, smallest principal moment kept by the repair (sec. 1.5)
 _TRIANGLE_MARGIN = 0.01  # of the largest moment, so the repaired tensor is strictly inside the triangle
@@ -396,10 +405,13 @@ def repaired_inertia(tensor) -> np.ndarray:
 
     Keeps the principal axes; raises every principal moment below 1e-5 kg m^2 to 1e-5; if the largest
     moment then exceeds the sum of the other two, raises the smallest to ``largest - middle`` plus 1 %
-    of the largest (strictly inside the triangle inequality). Gravity is unchanged (it depends on the
-    mass and the first moment only).
+    of the largest (strictly inside the triangle inequality). A consistent tensor is returned as is.
+    Gravity is unchanged (it depends on the mass and the first moment only).
     """
-    w, axes = np.linalg.eigh(np.asarray(tensor, dtype=float))
+    tensor = np.asarray(tensor, dtype=float)
+    w, axes = np.linalg.eigh(tensor)
+    if w[0] >= _MOMENT_FLOOR and w[2] <= w[0] + w[1]:
+        return tensor  # consistent already (link 4): kept bit for bit
     w = np.maximum(w, _MOMENT_FLOOR)  # ascending order is kept
     if w[2] > w[0] + w[1]:
         w[0] = w[2] - w[1] + _TRIANGLE_MARGIN * w[2]
@@ -504,7 +516,8 @@ PROVENANCE: Mapping[str, Provenance] = MappingProxyType({
                                     "ImpedanceCommand.msg) [DRV]"),
     "stiffness_range": Provenance("read", "upper bound 5000 N m/rad of public driver models [DRV, weak]; "
                                   "lower bound 0.01 unverified"),
-    "damping_range": Provenance("assumption", "0.1-1.0, unverified (no KUKA document found)"),
+    "damping_range": Provenance("assumption", "the brief's figure, unverified (no KUKA document found)",
+                                "0.1-1.0, normalized"),
     "control_rate": Provenance("lit", "joint torque/impedance loop at 3 kHz [AS07b]", "2000-3000 Hz"),
     "fri_period": Provenance("lit", "FRI cycle 1 ms at its fastest [FRI10]", "0.001-0.1 s"),
     "command_latency": Provenance("assumption", "the reply to tick k is applied at tick k+1 [FRI10, lit]",
@@ -518,6 +531,19 @@ PROVENANCE: Mapping[str, Provenance] = MappingProxyType({
     "torque_noise": Provenance("assumption", "strain-gauge joint torque sensor, white", "0.02-0.3 N m"),
     "torque_quantum": Provenance("assumption", "joint torque sensor resolution", "0.001-0.05 N m"),
 })
+
+
+def provenance_key(c_name: str) -> str:
+    """The :data:`PROVENANCE` key of an ``LWRE_*`` C name (e.g. ``LWRE_COM`` -> ``link_com``)."""
+    special = {"LWRE_MASS": "link_mass", "LWRE_COM": "link_com", "LWRE_INERTIA": "link_inertia",
+               "LWRE_STIFFNESS_MIN": "stiffness_range", "LWRE_STIFFNESS_MAX": "stiffness_range",
+               "LWRE_DAMPING_MIN": "damping_range", "LWRE_DAMPING_MAX": "damping_range"}
+    if not c_name.startswith("LWRE_"):
+        raise ValueError(f"{c_name!r} is not a realistic-set (LWRE_*) name")
+    key = special.get(c_name, c_name[len("LWRE_"):].lower())
+    if key not in PROVENANCE:
+        raise ValueError(f"{c_name!r}: no provenance entry {key!r}")
+    return key
 
 
 def _factors(rng: np.random.Generator, scale: float, n: int) -> np.ndarray:
@@ -730,7 +756,7 @@ def c_arrays(arm: Arm = LWR4PLUS, plant: ElasticArm | None = None) -> dict[str, 
     }
 
 
-def elastic_c_arrays(plant: ElasticArm = None) -> dict[str, np.ndarray]:
+def elastic_c_arrays(plant: ElasticArm | None = None) -> dict[str, np.ndarray]:
     """The ``LWRE_*`` arrays of a realistic plant set (default :data:`ELASTIC`), by C name."""
     plant = ELASTIC if plant is None else plant
     return {

@@ -104,19 +104,65 @@ def load(tool_length: float = lwr4plus.LWR4PLUS.tool_length, urdf=None) -> Robot
 
 @lru_cache(maxsize=16)
 def _load(tool_length: float, urdf: str) -> Robot:
-    model = pin.buildModelFromUrdf(urdf)
+    return _with_tool(pin.buildModelFromUrdf(urdf), tool_length, lwr4plus.LWR4PLUS, urdf)
+
+
+def load_arm(arm: lwr4plus.Arm | lwr4plus.ElasticArm, tool_length: float | None = None) -> Robot:
+    """The Pinocchio model of any parameter set (e.g. the plant's links), with the tool attached.
+
+    Built from :func:`rcm_cosim.model.lwr4plus.urdf_text` of the set, so the kinematics are the table's
+    DH chain and the links' masses, centres of mass and inertias are the set's. This is the oracle for
+    the plant's M(q) and g(q): ``pin.crba(robot.model, data, q)``,
+    ``pin.computeGeneralizedGravity(robot.model, data, q)``.
+
+    Parameters
+    ----------
+    arm : lwr4plus.Arm or lwr4plus.ElasticArm
+        The set (an ElasticArm's links are used; its drives do not enter a rigid-body model).
+    tool_length : float, optional
+        Tool length (m), > 0; default the set's.
+
+    Raises
+    ------
+    ValueError
+        If the tool length is not positive and finite, or the set is not physically consistent.
+    """
+    links = arm.arm if isinstance(arm, lwr4plus.ElasticArm) else arm
+    length = links.tool_length if tool_length is None else tool_length
+    if not (isinstance(length, (int, float)) and math.isfinite(length) and length > 0):
+        raise ValueError(f"tool_length must be a positive finite number (m), got {length!r}")
+    return _load_arm(links, float(length))
+
+
+@lru_cache(maxsize=16)
+def _load_arm(arm: lwr4plus.Arm, tool_length: float) -> Robot:
+    return _with_tool(pin.buildModelFromXML(lwr4plus.urdf_text(arm)), tool_length, arm, f"URDF of {arm.name}")
+
+
+def _with_tool(model: pin.Model, tool_length: float, arm: lwr4plus.Arm, where: str) -> Robot:
+    """Check the model, add the ``tip`` frame and wrap it with the table's joint limits."""
     if model.nq != NQ or model.nv != NQ:
-        raise ValueError(f"{urdf}: expected {NQ} revolute joints, model has nq={model.nq}, nv={model.nv}")
+        raise ValueError(f"{where}: expected {NQ} revolute joints, model has nq={model.nq}, nv={model.nv}")
     if not model.existFrame("flange"):
-        raise ValueError(f"{urdf}: no frame named 'flange'")
+        raise ValueError(f"{where}: no frame named 'flange'")
     flange = model.getFrameId("flange")
     fr = model.frames[flange]
     offset = pin.SE3(np.eye(3), np.array([0.0, 0.0, tool_length]))
     tip = model.addFrame(pin.Frame("tip", fr.parentJoint, flange, fr.placement * offset, pin.FrameType.OP_FRAME))
-    arm = lwr4plus.LWR4PLUS
     return Robot(model=model, tool_length=tool_length, flange=flange, tip=tip,
                  q_min=_readonly(arm.column("q_min")), q_max=_readonly(arm.column("q_max")),
                  qd_max=_readonly(arm.column("qd_max")))
+
+
+def mass_matrix(robot: Robot, data: pin.Data, q) -> np.ndarray:
+    """Joint-space inertia matrix M(q) of the robot's links (7x7, kg m^2; the tool is massless)."""
+    M = pin.crba(robot.model, data, check_q(q))
+    return np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle
+
+
+def gravity_torque(robot: Robot, data: pin.Data, q) -> np.ndarray:
+    """Joint torques g(q) that hold the links still against gravity (7, N m)."""
+    return np.array(pin.computeGeneralizedGravity(robot.model, data, check_q(q)))
 
 
 def check_q(q, name: str = "q") -> np.ndarray:
