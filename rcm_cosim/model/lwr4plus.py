@@ -354,6 +354,7 @@ class ElasticArm:
 
     @property
     def links(self) -> tuple[Link, ...]:
+        """The plant's links (those of ``arm``)."""
         return self.arm.links
 
     def column(self, field: str) -> np.ndarray:
