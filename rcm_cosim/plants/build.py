@@ -1,6 +1,6 @@
 """Build FMUs from their C sources: the one build entry point, with a content-hash cache.
 
-The plant FMUs (:data:`FMU_NAMES`: LWR4plus, OrganMotion) live in ``rcm_cosim/plants/sources/<Name>/``
+The plant FMUs (:data:`FMU_NAMES`: LWR4plus, LWR4plusElastic, OrganMotion) live in ``rcm_cosim/plants/sources/<Name>/``
 (package data), the small test models in ``tests/fmus/<Name>/``; :func:`build_fmu` builds any such model
 folder. A folder holds the model's equations (C, written against ``sources/common/model.h``), its variable
 table ``variables.json`` and its ``description.json``. The jobs are split by module:
@@ -59,7 +59,7 @@ __all__ = ["FMU_NAMES", "FMI_VERSIONS", "SHARED_FILES", "FmuBuildError", "build_
            "model_description_xml", "model_description_xml3", "build_description_xml", "value_references3",
            "CFLAGS", "FMI_HEADERS", "NO_COMPILER_MESSAGE", "EVENT_INDICATOR_NAME"]
 
-FMU_NAMES = ("LWR4plus", "OrganMotion")
+FMU_NAMES = ("LWR4plus", "LWR4plusElastic", "OrganMotion")
 
 #: FMI versions the plants are built for.
 FMI_VERSIONS = ("2.0", "3.0")
@@ -144,8 +144,8 @@ def generate_sources(spec: ModelSpec, guid: str = GUID_TOKEN, fmi_version: str =
     root = source_dir()
     for name in (COMMON_FILES_FMI3 if fmi_version == "3.0" else COMMON_FILES):
         files[name] = (root / "common" / name).read_text(encoding="utf-8")
-    for name in spec.sources:
-        files[name] = (spec.folder / name).read_text(encoding="utf-8")
+    for name in spec.sources:  # a source may live in another plant's folder ("../LWR4plus/dynamics.c")
+        files[Path(name).name] = (spec.folder / name).read_text(encoding="utf-8")
     gens = _generators()
     for g in spec.generated:
         for name, text in gens[g]().items():

@@ -8,7 +8,8 @@
  *   r_i = R_i^T (a cos theta, a sin theta, d) = (a, d sin alpha, d cos alpha)
  *                                                        origin i-1 -> origin i.
  * The joint's motion subspace at origin i is S_i = (z_i, z_i x r_i) (angular; linear).
- * Spatial vectors are (angular; linear). Parameters come from the generated lwr4plus_params.h.
+ * Spatial vectors are (angular; linear). The geometry comes from the generated lwr4plus_params.h, the
+ * links' inertial parameters from an LwrLinks set (the nominal table's for the functions without one).
  * No global mutable state: every function works on its arguments and its own stack.
  */
 #include "dynamics.h"
@@ -113,27 +114,48 @@ static void geometry(const double q[LWR_NJ], joint_geom g[LWR_NJ])
     }
 }
 
-/* Link i's inertial parameters in its DH frame about origin i: mass m, first moment h = m c and
- * rotational inertia J = I_c + m (|c|^2 E - c c^T) (parallel axis). */
-static void link_inertia(int i, double *m, vec3 *h, sym3 *J)
+void lwr_links_make(const double *mass, const double *com, const double *inertia, LwrLinks *out)
 {
-    const double mi = LWR_MASS[i];
-    const vec3 c = v3(LWR_COM[i][0], LWR_COM[i][1], LWR_COM[i][2]);
-    const double *I = LWR_INERTIA[i]; /* xx, yy, zz, xy, xz, yz */
-    const double cc = dot(c, c);
-    *m = mi;
-    *h = scale(c, mi);
-    J->xx = I[0] + mi * (cc - c.x * c.x);
-    J->yy = I[1] + mi * (cc - c.y * c.y);
-    J->zz = I[2] + mi * (cc - c.z * c.z);
-    J->xy = I[3] - mi * c.x * c.y;
-    J->xz = I[4] - mi * c.x * c.z;
-    J->yz = I[5] - mi * c.y * c.z;
+    int i;
+    for (i = 0; i < LWR_NJ; ++i) {
+        /* parallel axis: J = I_c + m (|c|^2 E - c c^T), h = m c */
+        const double mi = mass[i];
+        const double *c = &com[3 * i];
+        const double *I = &inertia[6 * i]; /* xx, yy, zz, xy, xz, yz */
+        const double cc = c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
+        LwrLink *k = &out->link[i];
+        k->m = mi;
+        k->h[0] = mi * c[0];
+        k->h[1] = mi * c[1];
+        k->h[2] = mi * c[2];
+        k->J[0] = I[0] + mi * (cc - c[0] * c[0]);
+        k->J[1] = I[1] + mi * (cc - c[1] * c[1]);
+        k->J[2] = I[2] + mi * (cc - c[2] * c[2]);
+        k->J[3] = I[3] - mi * c[0] * c[1];
+        k->J[4] = I[4] - mi * c[0] * c[2];
+        k->J[5] = I[5] - mi * c[1] * c[2];
+    }
+}
+
+void lwr_links_nominal(LwrLinks *out) { lwr_links_make(LWR_MASS, &LWR_COM[0][0], &LWR_INERTIA[0][0], out); }
+
+/* Link i of set L: mass m, first moment h and inertia J about origin i, in frame i. */
+static void link_inertia(const LwrLinks *L, int i, double *m, vec3 *h, sym3 *J)
+{
+    const LwrLink *k = &L->link[i];
+    *m = k->m;
+    *h = v3(k->h[0], k->h[1], k->h[2]);
+    J->xx = k->J[0];
+    J->yy = k->J[1];
+    J->zz = k->J[2];
+    J->xy = k->J[3];
+    J->xz = k->J[4];
+    J->yz = k->J[5];
 }
 
 /* Recursive Newton-Euler on precomputed geometry: tau = M qdd + C qd - (generalised force of gravity). */
-static void rnea_geom(const joint_geom g[LWR_NJ], const double qd[LWR_NJ], const double qdd[LWR_NJ],
-                      const double gravity[3], double tau[LWR_NJ])
+static void rnea_geom(const LwrLinks *L, const joint_geom g[LWR_NJ], const double qd[LWR_NJ],
+                      const double qdd[LWR_NJ], const double gravity[3], double tau[LWR_NJ])
 {
     vec3 f[LWR_NJ], n[LWR_NJ];
     /* Base acceleration -g stands in for gravity on every link. */
@@ -145,7 +167,7 @@ static void rnea_geom(const joint_geom g[LWR_NJ], const double qd[LWR_NJ], const
         double m;
         vec3 h, wr;
         sym3 J;
-        link_inertia(i, &m, &h, &J);
+        link_inertia(L, i, &m, &h, &J);
         wr = rot_t(p, w);
         w = add(wr, scale(p->z, qd[i]));
         /* dw = R^T dw_{i-1} + z qdd + (R^T w_{i-1}) x z qd */
@@ -171,7 +193,7 @@ static void rnea_geom(const joint_geom g[LWR_NJ], const double qd[LWR_NJ], const
 }
 
 /* Composite-rigid-body mass matrix on precomputed geometry (M fully filled, symmetric). */
-static void crba_geom(const joint_geom g[LWR_NJ], double M[LWR_NJ * LWR_NJ])
+static void crba_geom(const LwrLinks *L, const joint_geom g[LWR_NJ], double M[LWR_NJ * LWR_NJ])
 {
     /* Composite inertia of the subtree from link i, in frame i about origin i. */
     double cm[LWR_NJ];
@@ -180,7 +202,7 @@ static void crba_geom(const joint_geom g[LWR_NJ], double M[LWR_NJ * LWR_NJ])
     int i, j;
 
     for (i = 0; i < LWR_NJ; ++i)
-        link_inertia(i, &cm[i], &ch[i], &cJ[i]);
+        link_inertia(L, i, &cm[i], &ch[i], &cJ[i]);
 
     for (i = LWR_NJ - 1; i >= 0; --i) {
         const joint_geom *p = &g[i];
@@ -296,65 +318,72 @@ void lwr_tool(const double q[LWR_NJ], double tool_length, double p_tip[3], doubl
     p_flange[2] = f.o.z;
 }
 
-void lwr_tip_jacobian(const double q[LWR_NJ], double tool_length, double J[3 * LWR_NJ])
+/* Linear-velocity Jacobian of point p (base frame) on link 7: column i = z_{i-1} x (p - o_{i-1}). */
+static void point_jacobian(const frame F[LWR_NJ + 1], vec3 p, double J[3 * LWR_NJ])
 {
-    joint_geom g[LWR_NJ];
-    frame F[LWR_NJ + 1];
-    vec3 tip;
     int i;
-    geometry(q, g);
-    frames(g, F);
-    tip = add(F[LWR_NJ].o, scale(F[LWR_NJ].z, tool_length));
-    /* column i: z_{i-1} x (tip - o_{i-1}), in the base frame */
     for (i = 0; i < LWR_NJ; ++i) {
-        const vec3 c = cross(F[i].z, add(tip, scale(F[i].o, -1.0)));
+        const vec3 c = cross(F[i].z, add(p, scale(F[i].o, -1.0)));
         J[i] = c.x;
         J[LWR_NJ + i] = c.y;
         J[2 * LWR_NJ + i] = c.z;
     }
 }
 
-void lwr_rnea(const double q[LWR_NJ], const double qd[LWR_NJ], const double qdd[LWR_NJ],
-              const double gravity[3], double tau[LWR_NJ])
+void lwr_tip_jacobian(const double q[LWR_NJ], double tool_length, double J[3 * LWR_NJ])
+{
+    joint_geom g[LWR_NJ];
+    frame F[LWR_NJ + 1];
+    geometry(q, g);
+    frames(g, F);
+    point_jacobian(F, add(F[LWR_NJ].o, scale(F[LWR_NJ].z, tool_length)), J);
+}
+
+void lwr_tool_jacobians(const double q[LWR_NJ], double tool_length, double J_tip[3 * LWR_NJ],
+                        double J_flange[3 * LWR_NJ])
+{
+    joint_geom g[LWR_NJ];
+    frame F[LWR_NJ + 1];
+    geometry(q, g);
+    frames(g, F);
+    point_jacobian(F, add(F[LWR_NJ].o, scale(F[LWR_NJ].z, tool_length)), J_tip);
+    point_jacobian(F, F[LWR_NJ].o, J_flange);
+}
+
+void lwr_rnea_links(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
+                    const double qdd[LWR_NJ], const double gravity[3], double tau[LWR_NJ])
 {
     joint_geom g[LWR_NJ];
     geometry(q, g);
-    rnea_geom(g, qd, qdd, gravity, tau);
+    rnea_geom(L, g, qd, qdd, gravity, tau);
 }
 
-void lwr_mass_matrix(const double q[LWR_NJ], double M[LWR_NJ * LWR_NJ])
+void lwr_mass_matrix_links(const LwrLinks *L, const double q[LWR_NJ], double M[LWR_NJ * LWR_NJ])
 {
     joint_geom g[LWR_NJ];
     geometry(q, g);
-    crba_geom(g, M);
+    crba_geom(L, g, M);
 }
 
-void lwr_gravity(const double q[LWR_NJ], const double gravity[3], double g_out[LWR_NJ])
+void lwr_gravity_links(const LwrLinks *L, const double q[LWR_NJ], const double gravity[3], double g_out[LWR_NJ])
 {
     joint_geom g[LWR_NJ];
     geometry(q, g);
-    rnea_geom(g, zeros, zeros, gravity, g_out);
+    rnea_geom(L, g, zeros, zeros, gravity, g_out);
 }
 
-void lwr_coriolis(const double q[LWR_NJ], const double qd[LWR_NJ], double c[LWR_NJ])
-{
-    joint_geom g[LWR_NJ];
-    geometry(q, g);
-    rnea_geom(g, qd, zeros, zeros, c);
-}
-
-int lwr_forward_dynamics(const double q[LWR_NJ], const double qd[LWR_NJ], const double tau[LWR_NJ],
-                         const double gravity[3], double qdd[LWR_NJ])
+int lwr_forward_dynamics_links(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
+                               const double tau[LWR_NJ], const double gravity[3], double qdd[LWR_NJ])
 {
     joint_geom g[LWR_NJ];
     double M[LWR_NJ * LWR_NJ], b[LWR_NJ], y[LWR_NJ];
     int i, j, k;
 
     geometry(q, g);
-    crba_geom(g, M);
-    rnea_geom(g, qd, zeros, gravity, b);
+    crba_geom(L, g, M);
+    rnea_geom(L, g, qd, zeros, gravity, b);
 
-    /* In-place Cholesky M = L L^T (lower triangle). The negated test also rejects NaN. */
+    /* In-place Cholesky M = C C^T (lower triangle). The negated test also rejects NaN. */
     for (j = 0; j < LWR_NJ; ++j) {
         double s = M[j * LWR_NJ + j];
         for (k = 0; k < j; ++k)
@@ -384,4 +413,43 @@ int lwr_forward_dynamics(const double q[LWR_NJ], const double qd[LWR_NJ], const 
         qdd[i] = t / M[i * LWR_NJ + i];
     }
     return 0;
+}
+
+/* ---- the nominal table's links */
+
+void lwr_rnea(const double q[LWR_NJ], const double qd[LWR_NJ], const double qdd[LWR_NJ],
+              const double gravity[3], double tau[LWR_NJ])
+{
+    LwrLinks L;
+    lwr_links_nominal(&L);
+    lwr_rnea_links(&L, q, qd, qdd, gravity, tau);
+}
+
+void lwr_mass_matrix(const double q[LWR_NJ], double M[LWR_NJ * LWR_NJ])
+{
+    LwrLinks L;
+    lwr_links_nominal(&L);
+    lwr_mass_matrix_links(&L, q, M);
+}
+
+void lwr_gravity(const double q[LWR_NJ], const double gravity[3], double g[LWR_NJ])
+{
+    LwrLinks L;
+    lwr_links_nominal(&L);
+    lwr_gravity_links(&L, q, gravity, g);
+}
+
+void lwr_coriolis(const double q[LWR_NJ], const double qd[LWR_NJ], double c[LWR_NJ])
+{
+    LwrLinks L;
+    lwr_links_nominal(&L);
+    lwr_rnea_links(&L, q, qd, zeros, zeros, c);
+}
+
+int lwr_forward_dynamics(const double q[LWR_NJ], const double qd[LWR_NJ], const double tau[LWR_NJ],
+                         const double gravity[3], double qdd[LWR_NJ])
+{
+    LwrLinks L;
+    lwr_links_nominal(&L);
+    return lwr_forward_dynamics_links(&L, q, qd, tau, gravity, qdd);
 }

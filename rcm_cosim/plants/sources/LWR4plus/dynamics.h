@@ -1,14 +1,38 @@
 /* Rigid-body kinematics and dynamics of the KUKA LWR4+ (standard DH, 7 revolute joints).
  *
- * All parameters (DH geometry, link masses, centres of mass, inertias, limits, friction) come from
- * the generated header lwr4plus_params.h, itself generated from the single parameter table
- * rcm_cosim/model/lwr4plus.py. The tool is a massless straight rod of length `tool_length` along the
- * flange z axis. Matrices are row-major. Units: SI (m, rad, s, kg, N, N m).
+ * The DH geometry comes from the generated header lwr4plus_params.h, itself generated from the single
+ * parameter table rcm_cosim/model/lwr4plus.py. The links' inertial parameters come either from the
+ * same header (the functions without a set argument use the nominal table LWR_MASS, LWR_COM,
+ * LWR_INERTIA) or from a runtime link set (LwrLinks, the *_links functions), so that one program can
+ * run a plant and a controller with different links. The tool is a massless straight rod of length
+ * `tool_length` along the flange z axis. Matrices are row-major. Units: SI (m, rad, s, kg, N, N m).
  */
 #ifndef LWR4PLUS_DYNAMICS_H
 #define LWR4PLUS_DYNAMICS_H
 
 #define LWR_NJ 7
+
+/* Inertial parameters of one link in its DH frame, referred to the frame's origin (precomputed once
+ * from mass, centre of mass and inertia about the centre of mass, so no call repeats the parallel-axis
+ * step): mass m (kg), first moment h = m c (kg m) and rotational inertia about the origin
+ * J = I_c + m (|c|^2 E - c c^T) (kg m^2, order xx, yy, zz, xy, xz, yz). */
+typedef struct {
+    double m;
+    double h[3];
+    double J[6];
+} LwrLink;
+
+/* A set of the 7 links' inertial parameters. */
+typedef struct {
+    LwrLink link[LWR_NJ];
+} LwrLinks;
+
+/* Fills a link set from per-link mass[7] (kg), centre of mass com[7*3] (m, row-major x, y, z) and
+ * inertia about the centre of mass inertia[7*6] (kg m^2, xx, yy, zz, xy, xz, yz), in DH frames. */
+void lwr_links_make(const double *mass, const double *com, const double *inertia, LwrLinks *out);
+
+/* The nominal set of the parameter table (LWR_MASS, LWR_COM, LWR_INERTIA). */
+void lwr_links_nominal(LwrLinks *out);
 
 /* Flange pose (4x4 homogeneous, row-major) in the base frame. */
 void lwr_flange_pose(const double q[LWR_NJ], double T[16]);
@@ -39,5 +63,19 @@ void lwr_coriolis(const double q[LWR_NJ], const double qd[LWR_NJ], double c[LWR_
  * the mass matrix is not positive definite (which indicates a bug or corrupt parameters). */
 int lwr_forward_dynamics(const double q[LWR_NJ], const double qd[LWR_NJ], const double tau[LWR_NJ],
                          const double gravity[3], double qdd[LWR_NJ]);
+
+/* ---- the same with a runtime link set (L) ---- */
+
+void lwr_rnea_links(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
+                    const double qdd[LWR_NJ], const double gravity[3], double tau[LWR_NJ]);
+void lwr_mass_matrix_links(const LwrLinks *L, const double q[LWR_NJ], double M[LWR_NJ * LWR_NJ]);
+void lwr_gravity_links(const LwrLinks *L, const double q[LWR_NJ], const double gravity[3], double g[LWR_NJ]);
+int lwr_forward_dynamics_links(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
+                               const double tau[LWR_NJ], const double gravity[3], double qdd[LWR_NJ]);
+
+/* Linear-velocity Jacobians (3 x 7 row-major, base frame) of the tool tip and of the flange origin,
+ * from one evaluation of the kinematics. */
+void lwr_tool_jacobians(const double q[LWR_NJ], double tool_length, double J_tip[3 * LWR_NJ],
+                        double J_flange[3 * LWR_NJ]);
 
 #endif
