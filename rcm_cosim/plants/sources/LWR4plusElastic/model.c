@@ -332,6 +332,28 @@ static double tick_time(const Model *m, long k) { return m->r[R_t_start] + (doub
 
 /* ------------------------------------------------------------------ initialisation and events */
 
+/* Co-Simulation: warns when h_internal is beyond RK4's stability limit (2.785 on the negative real
+ * axis) for the stiffest real mode, the motor-side friction near zero speed, whose rate is
+ * (friction_scale (f_c / v_s + f_v) + D_J) / B (from the parameters alone; the link modes are slower
+ * at the defaults, see description.json). */
+static void check_step(Model *m)
+{
+    const double *r = m->r;
+    int k;
+    for (k = 0; k < NJ; ++k) {
+        const double rate = (r[R_friction_scale] * (r[R_friction_coulomb + k] / r[R_friction_smoothing] +
+                                                    r[R_friction_viscous + k]) + r[R_joint_damping + k]) /
+                            r[R_rotor_inertia + k];
+        if (r[R_h_internal] * rate > 2.785) {
+            model_log(m, MODEL_LOG_WARNING,
+                      "h_internal = %g s is beyond the RK4 stability limit %g s of joint %d's motor friction "
+                      "(rate %g 1/s): Co-Simulation results will be wrong; use a smaller h_internal",
+                      r[R_h_internal], 2.785 / rate, k + 1, rate);
+            return;
+        }
+    }
+}
+
 int model_initialise(Model *m)
 {
     double *r = m->r;
@@ -340,6 +362,7 @@ int model_initialise(Model *m)
     if (check_parameters(m) != 0) {
         return -1;
     }
+    check_step(m);
     lwr_gravity_links(plant_links(m), &r[R_q0], &r[R_gravity], g);
     for (k = 0; k < NJ; ++k) {
         /* at rest the joint spring carries the links' weight: theta = q + K_J^-1 g(q) */
