@@ -218,3 +218,72 @@ def test_fmu_state_and_reset_reproduce_the_noise_bit_for_bit(path):
         assert np.array_equal(s.real(names), first[-1])
     finally:
         s.close()
+
+
+def _me_derivatives(path, x, inputs):
+    """der(x) of the Model Exchange FMU at state x with the given inputs."""
+    import ctypes  # noqa: PLC0415  (only for the raw state arrays)
+
+    from fmpy import extract  # noqa: PLC0415
+    from fmpy.fmi2 import FMU2Model  # noqa: PLC0415
+
+    md = read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    d = extract(str(path))
+    fmu = FMU2Model(guid=md.guid, unzipDirectory=d, modelIdentifier=md.modelExchange.modelIdentifier,
+                    instanceName="me")
+    ptr = ctypes.POINTER(ctypes.c_double)
+    try:
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.newDiscreteStates()
+        fmu.enterContinuousTimeMode()
+        fmu.setReal([vr[k] for k in inputs], list(inputs.values()))
+        x = np.ascontiguousarray(x, float)
+        fmu.setContinuousStates(x.ctypes.data_as(ptr), x.size)
+        dx = np.zeros(x.size)
+        fmu.getDerivatives(dx.ctypes.data_as(ptr), dx.size)
+        tau = np.array(fmu.getReal([vr[f"tau[{i}]"] for i in range(1, NJ + 1)]))
+        fmu.terminate()
+        return dx, tau
+    finally:
+        fmu.freeInstance()
+
+
+def test_tip_and_wall_forces_enter_through_the_jacobians_of_their_points(path):
+    """der(qd), der(thetad) against Pinocchio on the plant's links: M qdd = tau_J + J_tip^T f_tip +
+    J_wall^T f_wall - C qd - g, J_wall the Jacobian of the tool point s_wall from the tip; B thetadd =
+    tau_m - tau_J - tau_f with the held motor torque."""
+    pin = pytest.importorskip("pinocchio")
+    rng = np.random.default_rng(11)
+    el = lwr4plus.ELASTIC
+    model = pin.buildModelFromXML(lwr4plus.urdf_text(el.arm))
+    fl = model.getFrameId("flange")
+    L, s_wall = el.arm.tool_length, 0.12
+    frames = {}
+    for name, offset in (("tip", L), ("wall", L - s_wall)):
+        placement = model.frames[fl].placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, offset]))
+        frames[name] = model.addFrame(pin.Frame(name, model.frames[fl].parentJoint, fl, placement,
+                                                pin.FrameType.OP_FRAME))
+    data = model.createData()
+    q = np.array(el.arm.q_start) + rng.uniform(-0.3, 0.3, NJ)
+    qd, theta, thetad = rng.uniform(-0.5, 0.5, NJ), q + rng.uniform(-2e-3, 2e-3, NJ), rng.uniform(-0.5, 0.5, NJ)
+    f_tip, f_wall = np.array([3.0, -2.0, 5.0]), np.array([-4.0, 6.0, 1.5])
+    inputs = {**{f"f_tip[{k}]": f_tip[k - 1] for k in (1, 2, 3)}, **{f"f_wall[{k}]": f_wall[k - 1] for k in (1, 2, 3)},
+              "s_wall": s_wall}
+    dx, tau_m = _me_derivatives(path, np.concatenate([q, qd, theta, thetad]), inputs)
+    K_J, D_J, B = el.column("joint_stiffness"), el.column("joint_damping"), el.column("rotor_inertia")
+    tau_J = K_J * (theta - q) + D_J * (thetad - qd)
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    J = {n: pin.getFrameJacobian(model, data, f, pin.LOCAL_WORLD_ALIGNED)[:3] for n, f in frames.items()}
+    tau = tau_J + J["tip"].T @ f_tip + J["wall"].T @ f_wall
+    qdd = pin.aba(model, data, q, qd, tau)
+    np.testing.assert_allclose(dx[NJ:2 * NJ], qdd, rtol=1e-9, atol=1e-7)
+    f_c, f_v, v_s = el.arm.column("friction_coulomb"), el.arm.column("friction_viscous"), el.friction_smoothing
+    thdd = (tau_m - tau_J - (f_c * np.tanh(thetad / v_s) + f_v * thetad)) / B
+    np.testing.assert_allclose(dx[3 * NJ:], thdd, rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(dx[:NJ], qd)
+    np.testing.assert_array_equal(dx[2 * NJ:3 * NJ], thetad)

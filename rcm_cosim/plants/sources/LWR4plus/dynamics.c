@@ -15,6 +15,7 @@
 #include "dynamics.h"
 
 #include <math.h>
+#include <stddef.h>
 
 #include "lwr4plus_params.h"
 
@@ -153,14 +154,23 @@ static void link_inertia(const LwrLinks *L, int i, double *m, vec3 *h, sym3 *J)
     J->yz = k->J[5];
 }
 
-/* Recursive Newton-Euler on precomputed geometry: tau = M qdd + C qd - (generalised force of gravity). */
+/* Recursive Newton-Euler on precomputed geometry: tau = M qdd + C qd - (generalised force of gravity)
+ * - J_tip^T f_tip - J_wall^T f_wall, the last two when ext is not NULL: the forces act on link 7 at
+ * points on its z axis, so they enter as an external wrench on link 7 (no Jacobian needed). */
 static void rnea_geom(const LwrLinks *L, const joint_geom g[LWR_NJ], const double qd[LWR_NJ],
-                      const double qdd[LWR_NJ], const double gravity[3], double tau[LWR_NJ])
+                      const double qdd[LWR_NJ], const double gravity[3], const LwrToolForces *ext,
+                      double tau[LWR_NJ])
 {
     vec3 f[LWR_NJ], n[LWR_NJ];
     /* Base acceleration -g stands in for gravity on every link. */
     vec3 w = v3(0.0, 0.0, 0.0), dw = w, a = v3(-gravity[0], -gravity[1], -gravity[2]);
+    vec3 fa = v3(0.0, 0.0, 0.0), fb = fa; /* the external forces, carried into frame 7 */
     int i;
+
+    if (ext != NULL) {
+        fa = v3(ext->f_tip[0], ext->f_tip[1], ext->f_tip[2]);
+        fb = v3(ext->f_wall[0], ext->f_wall[1], ext->f_wall[2]);
+    }
 
     for (i = 0; i < LWR_NJ; ++i) {
         const joint_geom *p = &g[i];
@@ -178,6 +188,16 @@ static void rnea_geom(const LwrLinks *L, const joint_geom g[LWR_NJ], const doubl
         /* net force and moment about origin i: f = m a + dw x h + w x (w x h), n = J dw + w x J w + h x a */
         f[i] = add(scale(a, m), add(cross(dw, h), cross(w, cross(w, h))));
         n[i] = add(add(sym_mul(&J, dw), cross(w, sym_mul(&J, w))), cross(h, a));
+        if (ext != NULL) {
+            fa = rot_t(p, fa);
+            fb = rot_t(p, fb);
+        }
+    }
+    if (ext != NULL) {
+        /* link 7 needs that much less from its joint: f -= fa + fb, n -= (d_a e_z) x fa + (d_b e_z) x fb */
+        const double da = ext->tip_offset, db = ext->wall_offset;
+        f[LWR_NJ - 1] = add(f[LWR_NJ - 1], scale(add(fa, fb), -1.0));
+        n[LWR_NJ - 1] = add(n[LWR_NJ - 1], v3(da * fa.y + db * fb.y, -da * fa.x - db * fb.x, 0.0));
     }
 
     /* Backward: wrench (n about origin i, f) that link i-1 exerts on the subtree from link i. */
@@ -355,7 +375,7 @@ void lwr_rnea_links(const LwrLinks *L, const double q[LWR_NJ], const double qd[L
 {
     joint_geom g[LWR_NJ];
     geometry(q, g);
-    rnea_geom(L, g, qd, qdd, gravity, tau);
+    rnea_geom(L, g, qd, qdd, gravity, NULL, tau);
 }
 
 void lwr_mass_matrix_links(const LwrLinks *L, const double q[LWR_NJ], double M[LWR_NJ * LWR_NJ])
@@ -369,11 +389,18 @@ void lwr_gravity_links(const LwrLinks *L, const double q[LWR_NJ], const double g
 {
     joint_geom g[LWR_NJ];
     geometry(q, g);
-    rnea_geom(L, g, zeros, zeros, gravity, g_out);
+    rnea_geom(L, g, zeros, zeros, gravity, NULL, g_out);
 }
 
 int lwr_forward_dynamics_links(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
                                const double tau[LWR_NJ], const double gravity[3], double qdd[LWR_NJ])
+{
+    return lwr_forward_dynamics_tool(L, q, qd, tau, gravity, NULL, qdd);
+}
+
+int lwr_forward_dynamics_tool(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
+                              const double tau[LWR_NJ], const double gravity[3], const LwrToolForces *ext,
+                              double qdd[LWR_NJ])
 {
     joint_geom g[LWR_NJ];
     double M[LWR_NJ * LWR_NJ], b[LWR_NJ], y[LWR_NJ];
@@ -381,7 +408,7 @@ int lwr_forward_dynamics_links(const LwrLinks *L, const double q[LWR_NJ], const 
 
     geometry(q, g);
     crba_geom(L, g, M);
-    rnea_geom(L, g, qd, zeros, gravity, b);
+    rnea_geom(L, g, qd, zeros, gravity, ext, b);
 
     /* In-place Cholesky M = C C^T (lower triangle). The negated test also rejects NaN. */
     for (j = 0; j < LWR_NJ; ++j) {

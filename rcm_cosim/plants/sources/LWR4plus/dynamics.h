@@ -73,6 +73,21 @@ void lwr_gravity_links(const LwrLinks *L, const double q[LWR_NJ], const double g
 int lwr_forward_dynamics_links(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
                                const double tau[LWR_NJ], const double gravity[3], double qdd[LWR_NJ]);
 
+/* Forces on the tool, in the base frame, at points of the tool axis (flange z), given by their distance
+ * from the flange origin along that axis: f_tip at tip_offset (the tool length), f_wall at wall_offset. */
+typedef struct {
+    double f_tip[3];
+    double tip_offset;
+    double f_wall[3];
+    double wall_offset;
+} LwrToolForces;
+
+/* Forward dynamics with forces on the tool: M(q) qdd = tau - C qd - g + J_tip^T f_tip + J_wall^T f_wall
+ * (as an external wrench on link 7 inside the Newton-Euler recursion). ext NULL: no forces. */
+int lwr_forward_dynamics_tool(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
+                              const double tau[LWR_NJ], const double gravity[3], const LwrToolForces *ext,
+                              double qdd[LWR_NJ]);
+
 /* Linear-velocity Jacobians (3 x 7 row-major, base frame) of the tool tip and of the flange origin,
  * from one evaluation of the kinematics. */
 void lwr_tool_jacobians(const double q[LWR_NJ], double tool_length, double J_tip[3 * LWR_NJ],

@@ -310,7 +310,8 @@ static void joint_control(Model *m)
         const double k_c = r[R_K + k];
         const double D_c = 2.0 * r[R_damping_ratio + k] * sqrt(k_c * (M[k * NJ + k] + r[R_rotor_inertia + k] / s));
         const double u = -k_c * (r[R_theta + k] - theta_d[k]) - D_c * r[R_thetad + k] + g_bar[k] + r[R_tau_cmd + k];
-        const double tau_J = K_J[k] * (r[R_theta + k] - r[R_q + k]) + r[R_joint_damping + k] * (r[R_thetad + k] - r[R_qd + k]);
+        const double tau_J = K_J[k] * (r[R_theta + k] - r[R_q + k]) +
+                             r[R_joint_damping + k] * (r[R_thetad + k] - r[R_qd + k]);
         r[R_tau + k] = clamp(s * u + (1.0 - s) * tau_J, -LWR_TAU_MAX[k], LWR_TAU_MAX[k]);
     }
 }
@@ -394,8 +395,9 @@ static int speed_check(Model *m)
     if (worst < 0) {
         return 0;
     }
-    model_log(m, MODEL_LOG_ERROR, "safety stop: joint %d at %.6g rad/s exceeds its limit %.6g rad/s (%.0f deg/s) at t = %.9g s",
-              worst + 1, m->r[R_qd + worst], LWR_QD_MAX[worst], LWR_QD_MAX[worst] * 180.0 / PI, m->time);
+    model_log(m, MODEL_LOG_ERROR,
+              "safety stop: joint %d at %.6g rad/s exceeds its limit %.6g rad/s (%.0f deg/s) at t = %.9g s", worst + 1,
+              m->r[R_qd + worst], LWR_QD_MAX[worst], LWR_QD_MAX[worst] * 180.0 / PI, m->time);
     m->i[I_safety_stop] = worst + 1;
     return worst + 1;
 }
@@ -439,27 +441,21 @@ static double endstop_torque(const Model *m, int k, double q, double qd)
     return 0.0;
 }
 
-/* Adds J_tip^T f_tip + J_wall^T f_wall to tau, J_wall = (1 - s/L) J_tip + (s/L) J_flange (the tool
- * point s from the tip); nothing to do when both forces are zero. */
-static void external_torques(const Model *m, const double q[NJ], double tau[NJ])
+/* The tip and wall forces for the dynamics, or NULL when both are zero. J_wall = (1 - s/L) J_tip +
+ * (s/L) J_flange is the Jacobian of the tool point s from the tip, at L - s from the flange origin. */
+static const LwrToolForces *tool_forces(const Model *m, LwrToolForces *ext)
 {
     const double *r = m->r;
-    const double *f_tip = &r[R_f_tip], *f_wall = &r[R_f_wall];
     const double L = r[R_tool_length];
-    const double w = clamp(r[R_s_wall], 0.0, L) / L;
-    double J_tip[3 * NJ], J_flange[3 * NJ];
-    int j, k;
-    if (f_tip[0] == 0.0 && f_tip[1] == 0.0 && f_tip[2] == 0.0 && f_wall[0] == 0.0 && f_wall[1] == 0.0 &&
-        f_wall[2] == 0.0) {
-        return;
+    int j, any = 0;
+    for (j = 0; j < 3; ++j) {
+        ext->f_tip[j] = r[R_f_tip + j];
+        ext->f_wall[j] = r[R_f_wall + j];
+        any |= ext->f_tip[j] != 0.0 || ext->f_wall[j] != 0.0;
     }
-    lwr_tool_jacobians(q, L, J_tip, J_flange);
-    for (k = 0; k < NJ; ++k) {
-        for (j = 0; j < 3; ++j) {
-            const double Jt = J_tip[j * NJ + k];
-            tau[k] += Jt * f_tip[j] + ((1.0 - w) * Jt + w * J_flange[j * NJ + k]) * f_wall[j];
-        }
-    }
+    ext->tip_offset = L;
+    ext->wall_offset = L - clamp(r[R_s_wall], 0.0, L);
+    return any ? ext : NULL;
 }
 
 int model_derivatives(Model *m, double t, const double *x, double *dx)
@@ -468,6 +464,7 @@ int model_derivatives(Model *m, double t, const double *x, double *dx)
     const double *q = x, *qd = x + NJ, *th = x + 2 * NJ, *thd = x + 3 * NJ;
     const double fs = r[R_friction_scale], vs = r[R_friction_smoothing];
     double tau_link[NJ];
+    LwrToolForces ext;
     int k;
     for (k = 0; k < NJ; ++k) {
         const double tau_J = r[R_joint_stiffness + k] * (th[k] - q[k]) + r[R_joint_damping + k] * (thd[k] - qd[k]);
@@ -477,8 +474,8 @@ int model_derivatives(Model *m, double t, const double *x, double *dx)
         dx[2 * NJ + k] = thd[k];
         dx[3 * NJ + k] = (r[R_tau + k] - tau_J - tau_f) / r[R_rotor_inertia + k];
     }
-    external_torques(m, q, tau_link);
-    if (lwr_forward_dynamics_links(plant_links(m), q, qd, tau_link, &r[R_gravity], dx + NJ) != 0) {
+    if (lwr_forward_dynamics_tool(plant_links(m), q, qd, tau_link, &r[R_gravity], tool_forces(m, &ext),
+                                  dx + NJ) != 0) {
         model_log(m, MODEL_LOG_ERROR, "forward dynamics failed at t = %.17g s: mass matrix not positive definite", t);
         return -1;
     }
