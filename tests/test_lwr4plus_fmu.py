@@ -1,7 +1,9 @@
 """Tests of the LWR4plus FMU (rcm_cosim/plants/sources/LWR4plus) through its FMI 2.0 interface, against independent oracles.
 
 Oracles: Pinocchio on the shipped URDF (energy, kinematics), exact time arithmetic, the FMI state machine,
-Model Exchange integrated by FMPy's CVode, and a second importer (libcosim).
+Model Exchange integrated by FMPy's CVode, and a second importer (libcosim). The checks that hold for any
+arm FMU with LWR4plus's inputs and outputs run on both arms, the ideal LWR4plus and the realistic
+LWR4plusElastic (``arm_path``); the elastic arm's own oracles are in test_lwr4plus_elastic_fmu.py.
 
 Error cases run in a subprocess (this file is also a script: ``python test_lwr4plus_fmu.py CASE``) so that a
 crash of the FMU fails the test instead of killing pytest.
@@ -30,6 +32,10 @@ Q = [f"q[{i}]" for i in range(1, NJ + 1)]
 QD = [f"qd[{i}]" for i in range(1, NJ + 1)]
 
 
+#: Both arm FMUs: the ideal rigid one and the realistic elastic one (issue 11), same inputs and outputs.
+ARMS = ("LWR4plus", "LWR4plusElastic")
+
+
 @pytest.fixture(scope="module")
 def path():
     return fmu_path("LWR4plus")
@@ -39,6 +45,23 @@ def path():
 def unzipdir(path, tmp_path_factory):
     d = extract(str(path), unzipdir=str(tmp_path_factory.mktemp("lwr")))
     return d
+
+
+def large_steps(path) -> dict:
+    """Start values that let a large command step run on either arm: the realistic arm would pass its
+    velocity limits and make a safety stop, so there its command's rate is clipped instead."""
+    return {"saturate": True} if Path(path).stem == "LWR4plusElastic" else {}
+
+
+@pytest.fixture(scope="module", params=ARMS)
+def arm_path(request):
+    """Each arm FMU in turn (for the checks that hold for both)."""
+    return fmu_path(request.param)
+
+
+@pytest.fixture(scope="module")
+def arm_dir(arm_path, tmp_path_factory):
+    return extract(str(arm_path), unzipdir=str(tmp_path_factory.mktemp(arm_path.stem)))
 
 
 @pytest.fixture
@@ -79,14 +102,14 @@ def test_free_motion_conserves_energy(path, pin_model):
     assert drift < 1e-6, drift
 
 
-def test_kinematics_match_pinocchio(path, unzipdir, pin_model):
+def test_kinematics_match_pinocchio(arm_path, arm_dir, pin_model):
     """Flange, tip, tool axis and tip velocity at 30 random states vs Pinocchio (1e-12 m, 1e-12 m/s)."""
     pin, model = pin_model
     data = model.createData()
     flange = model.getFrameId("flange")
     rng = np.random.default_rng(7)
     lo, hi = lwr4plus.c_arrays()["LWR_Q_MIN"], lwr4plus.c_arrays()["LWR_Q_MAX"]
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
     try:
         for k in range(30):
             q = rng.uniform(lo, hi)
@@ -197,12 +220,12 @@ def test_velocity_limit_is_reported(path, unzipdir):
         s.close()
 
 
-def test_tip_force_enters_as_jacobian_transpose(path, unzipdir):
+def test_tip_force_enters_as_jacobian_transpose(arm_path, arm_dir):
     """Servo off, no gravity, at rest: qdd = M^-1 J^T f, so der(qd) is linear in f_tip (superposition)."""
     base = {"servo_on": False, "gravity[3]": 0.0}
     acc = {}
     for label, f in (("x", (4.0, 0.0, 0.0)), ("z", (0.0, 0.0, -6.0)), ("xz", (4.0, 0.0, -6.0))):
-        s = Slave(path, unzipdir)
+        s = Slave(arm_path, arm_dir)
         try:
             s.init({**base, "f_tip[1]": f[0], "f_tip[2]": f[1], "f_tip[3]": f[2]})
             acc[label] = s.real([f"der(qd[{i}])" for i in range(1, 8)])
@@ -238,11 +261,11 @@ def test_tunable_gains_can_change_after_init(path, unzipdir):
         s.close()
 
 
-def test_fmu_state_get_set_and_serialize(path, unzipdir):
+def test_fmu_state_get_set_and_serialize(arm_path, arm_dir):
     """Rewinding to a saved (or serialised and restored) state reproduces the same steps bit for bit."""
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
     try:
-        s.init({"q_ref[2]": 0.9, "f_tip[1]": 3.0})
+        s.init({"q_ref[2]": 0.9, "f_tip[1]": 3.0, **large_steps(arm_path)})
         h = 1e-3
         for k in range(100):
             s.fmu.doStep(k * h, h)
@@ -270,8 +293,8 @@ def test_fmu_state_get_set_and_serialize(path, unzipdir):
 # ----------------------------------------------------------------------------- time and errors
 
 
-def test_100000_steps_end_exactly_at_100_s(path, unzipdir):
-    s = Slave(path, unzipdir)
+def test_100000_steps_end_exactly_at_100_s(arm_path, arm_dir):
+    s = Slave(arm_path, arm_dir)
     try:
         s.init({"h_internal": 1e-3})  # one RK4 sub-step per communication step keeps this test fast
         h = 1e-3
@@ -285,9 +308,9 @@ def test_100000_steps_end_exactly_at_100_s(path, unzipdir):
         s.close()
 
 
-def test_variable_step_lands_on_communication_points(path, unzipdir):
+def test_variable_step_lands_on_communication_points(arm_path, arm_dir):
     """Steps that are not multiples of h_internal end exactly on the master's points."""
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
     try:
         s.init({"h_internal": 4e-4})
         times = [0.0, 0.00125, 0.0031, 0.0031 + 1e-6, 0.01, 0.37]
@@ -405,8 +428,8 @@ def run_error_case(name: str, path: str) -> dict:
 
 
 @pytest.mark.parametrize("case", list(ERROR_CASES), ids=list(ERROR_CASES))
-def test_error_returns_fmi2error_with_message(case, path):
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), case, str(path)], capture_output=True, text=True,
+def test_error_returns_fmi2error_with_message(case, arm_path):
+    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), case, str(arm_path)], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, f"host process died or failed: {proc.returncode}\n{proc.stderr[-2000:]}"
     result = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -421,7 +444,7 @@ def test_error_returns_fmi2error_with_message(case, path):
 # ----------------------------------------------------------------------------- second importer
 
 
-def test_libcosim_gives_the_same_outputs_as_fmpy(path, unzipdir):
+def test_libcosim_gives_the_same_outputs_as_fmpy(arm_path, arm_dir):
     cosim = pytest.importorskip("libcosimpy")
     from libcosimpy.CosimEnums import CosimVariableType  # noqa: F401  (import check)
     from libcosimpy.CosimExecution import CosimExecution
@@ -431,11 +454,11 @@ def test_libcosim_gives_the_same_outputs_as_fmpy(path, unzipdir):
 
     del cosim
     log_output_level(CosimLogLevel.ERROR)
-    start = {"q_ref[2]": 0.9, "q_ref[4]": -1.0, "f_tip[3]": -4.0, "tool_length": 0.3}
+    start = {"q_ref[2]": 0.9, "q_ref[4]": -1.0, "f_tip[3]": -4.0, "tool_length": 0.3, **large_steps(arm_path)}
     names = Q + QD + [f"tau[{i}]" for i in range(1, 8)] + [f"p_tip[{i}]" for i in (1, 2, 3)]
     steps, h = 300, 1e-3
 
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
     try:
         s.init(start)
         ref = []
@@ -446,19 +469,25 @@ def test_libcosim_gives_the_same_outputs_as_fmpy(path, unzipdir):
         s.close()
 
     ex = CosimExecution.from_step_size(step_size=int(round(h * 1e9)))
-    idx = ex.add_local_slave(local_slave=CosimLocalSlave(fmu_path=str(path), instance_name="arm"))
+    idx = ex.add_local_slave(local_slave=CosimLocalSlave(fmu_path=str(arm_path), instance_name="arm"))
     obs = CosimObserver.create_last_value()
     ex.add_observer(obs)
-    vr = {v.name: v.valueReference for v in read_model_description(str(path)).modelVariables}
+    variables = {v.name: v for v in read_model_description(str(arm_path)).modelVariables}
+    vr = {name: v.valueReference for name, v in variables.items()}
     for name, value in start.items():
-        assert ex.real_initial_value(idx, vr[name], value)
+        setter = ex.boolean_initial_value if variables[name].type == "Boolean" else ex.real_initial_value
+        assert setter(idx, vr[name], value)
     got = []
     for _ in range(steps):
         assert ex.step()
         got.append(obs.last_real_values(idx, [vr[n] for n in names]))
     ref, got = np.array(ref), np.array(got)
     assert np.abs(ref[-1, 1] - 0.6) > 0.05  # joint 2 moved towards 0.9
-    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+    # the ideal arm: the same numbers; the elastic arm: its joint-control ticks split the RK4 sub-steps at
+    # times libcosim (integer nanoseconds) and FMPy (k h) may place an ulp apart, and its stiff joint
+    # springs carry that rounding into the states (measured: 1e-11 N m on torques of about 1 N m)
+    tol = 1e-12 if Path(arm_path).stem == "LWR4plus" else 1e-9
+    np.testing.assert_allclose(got, ref, rtol=tol, atol=tol)
 
 
 if __name__ == "__main__":  # error cases, one per process
