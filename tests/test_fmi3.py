@@ -181,6 +181,16 @@ def _inputs(name):
         cols = {"q_ref[2]": 0.6 + 0.3 * np.sin(2 * np.pi * t), "q_ref[4]": -1.2 + 0.4 * t,
                 "qd_ref[2]": 0.6 * np.pi * np.cos(2 * np.pi * t), "f_tip[3]": -5.0 * np.sin(3 * t)}
         start = {"tool_length": 0.3, "h_internal": 4e-4}
+    elif name == "LWR4plusElastic":
+        # the same commands; its own (smaller) internal step, the command's rate clipped at the velocity
+        # limits instead of a safety stop, noise and latency as by default
+        cols = {"q_ref[2]": 0.6 + 0.3 * np.sin(2 * np.pi * t), "q_ref[4]": -1.2 + 0.4 * t,
+                "f_tip[3]": -5.0 * np.sin(3 * t)}
+        start = {"tool_length": 0.3, "saturate": True}
+    elif name == "LWR4plusElastic":  # slower: the stiff elastic arm would reach its velocity limit (a stop)
+        cols = {"q_ref[2]": 0.6 + 0.1 * np.sin(2 * np.pi * t), "q_ref[4]": -1.4 + 0.2 * t,
+                "f_tip[3]": -5.0 * np.sin(3 * t), "f_wall[1]": 2.0 * np.sin(5 * t), "s_wall": 0.1 + 0 * t}
+        start = {"tool_length": 0.3}
     else:
         # the tip moves through the tissue surface (z = 0): contact force on and off
         cols = {"p_tip[1]": -0.68 + 0 * t, "p_tip[3]": 0.01 - 0.03 * t, "v_tip[3]": -0.03 + 0 * t}

@@ -107,6 +107,7 @@ def test_undeclared_dependencies_do_not_exist(fmus, name, tmp_path):
     for known in knowns:
         if known in states:
             k = states.index(known)
+            x_k = x[k]  # restored exactly below (x + 1e-3 - 1e-3 is not x for a tiny x)
             x[k] += 1e-3
             fmu.setContinuousStates(x, n_states)
         else:
@@ -120,12 +121,14 @@ def test_undeclared_dependencies_do_not_exist(fmus, name, tmp_path):
             if dx[j] != base_dx[j]:
                 assert derivs[d_name] is None or known in derivs[d_name], f"{d_name} changes with {known}"
         if known in states:
-            x[k] -= 1e-3
+            x[k] = x_k
             fmu.setContinuousStates(x, n_states)
         else:
             fmu.setReal([vr[known]], [base_values[known]])
     if name == "OrganMotion":
         assert {"f_contact[3]", "penetration"} <= changed_any  # the feedthrough is real
+    elif name == "LWR4plusElastic":  # its motor torque is held between controller ticks (discrete)
+        assert {"p_tip[1]", "tau_J[1]", "q[1]"} <= changed_any
     else:
         assert {"p_tip[1]", "tau[1]", "q[1]"} <= changed_any
     fmu.terminate()

@@ -11,6 +11,7 @@
  * counter, held torque, FRI buffers, the noise counter) lives in the model's variables; m->user only
  * caches link sets computed from parameters.
  */
+#include <limits.h>
 #include <math.h>
 #include <string.h>
 
@@ -407,6 +408,11 @@ int model_event_update(Model *m, ModelEvent *event)
     const int n_fri = fri_ticks(m);
     const double tol = 2e-9 * fmax(1.0, fabs(m->time));
     if (n_fri == 0) {
+        return -1;
+    }
+    if (m->i[I_tick] == INT_MAX) {
+        model_log(m, MODEL_LOG_ERROR, "t = %.17g s: the joint-control tick counter is at its limit %d (%g s at %g Hz)",
+                  m->time, INT_MAX, (double)INT_MAX / m->r[R_control_rate], m->r[R_control_rate]);
         return -1;
     }
     if (!m->b[B_saturate] && speed_check(m) != 0) {
