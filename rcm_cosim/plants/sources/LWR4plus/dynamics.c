@@ -98,27 +98,37 @@ static sym3 sym_rot(const joint_geom *g, const sym3 *J)
     return o;
 }
 
-static void geometry(const double q[LWR_NJ], joint_geom g[LWR_NJ])
+/* Joint geometry at q; ca, sa: cos and sin of the DH alphas (NULL: computed here). */
+static void geometry_trig(const double q[LWR_NJ], const double *ca, const double *sa, joint_geom g[LWR_NJ])
 {
     int i;
     for (i = 0; i < LWR_NJ; ++i) {
         const double th = q[i] + LWR_DH_THETA[i];
-        const double al = LWR_DH_ALPHA[i];
         joint_geom *p = &g[i];
         p->ct = cos(th);
         p->st = sin(th);
-        p->ca = cos(al);
-        p->sa = sin(al);
+        p->ca = ca != NULL ? ca[i] : cos(LWR_DH_ALPHA[i]);
+        p->sa = sa != NULL ? sa[i] : sin(LWR_DH_ALPHA[i]);
         p->z = v3(0.0, p->sa, p->ca);
         p->r = v3(LWR_DH_A[i], LWR_DH_D[i] * p->sa, LWR_DH_D[i] * p->ca);
         p->v = cross(p->z, p->r);
     }
 }
 
+static void geometry(const double q[LWR_NJ], joint_geom g[LWR_NJ]) { geometry_trig(q, NULL, NULL, g); }
+
+/* Geometry with the alphas' trig precomputed in the link set (the same values). */
+static void geometry_links(const LwrLinks *L, const double q[LWR_NJ], joint_geom g[LWR_NJ])
+{
+    geometry_trig(q, L->cos_alpha, L->sin_alpha, g);
+}
+
 void lwr_links_make(const double *mass, const double *com, const double *inertia, LwrLinks *out)
 {
     int i;
     for (i = 0; i < LWR_NJ; ++i) {
+        out->cos_alpha[i] = cos(LWR_DH_ALPHA[i]);
+        out->sin_alpha[i] = sin(LWR_DH_ALPHA[i]);
         /* parallel axis: J = I_c + m (|c|^2 E - c c^T), h = m c */
         const double mi = mass[i];
         const double *c = &com[3 * i];
@@ -374,21 +384,21 @@ void lwr_rnea_links(const LwrLinks *L, const double q[LWR_NJ], const double qd[L
                     const double qdd[LWR_NJ], const double gravity[3], double tau[LWR_NJ])
 {
     joint_geom g[LWR_NJ];
-    geometry(q, g);
+    geometry_links(L, q, g);
     rnea_geom(L, g, qd, qdd, gravity, NULL, tau);
 }
 
 void lwr_mass_matrix_links(const LwrLinks *L, const double q[LWR_NJ], double M[LWR_NJ * LWR_NJ])
 {
     joint_geom g[LWR_NJ];
-    geometry(q, g);
+    geometry_links(L, q, g);
     crba_geom(L, g, M);
 }
 
 void lwr_gravity_links(const LwrLinks *L, const double q[LWR_NJ], const double gravity[3], double g_out[LWR_NJ])
 {
     joint_geom g[LWR_NJ];
-    geometry(q, g);
+    geometry_links(L, q, g);
     rnea_geom(L, g, zeros, zeros, gravity, NULL, g_out);
 }
 
@@ -406,7 +416,7 @@ int lwr_forward_dynamics_tool(const LwrLinks *L, const double q[LWR_NJ], const d
     double M[LWR_NJ * LWR_NJ], b[LWR_NJ], y[LWR_NJ];
     int i, j, k;
 
-    geometry(q, g);
+    geometry_links(L, q, g);
     crba_geom(L, g, M);
     rnea_geom(L, g, qd, zeros, gravity, ext, b);
 

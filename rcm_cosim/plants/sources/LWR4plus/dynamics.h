@@ -22,9 +22,12 @@ typedef struct {
     double J[6];
 } LwrLink;
 
-/* A set of the 7 links' inertial parameters. */
+/* A set of the 7 links' inertial parameters, with the cosines and sines of the table's DH alphas
+ * (constants the recursions need at every call). */
 typedef struct {
     LwrLink link[LWR_NJ];
+    double cos_alpha[LWR_NJ];
+    double sin_alpha[LWR_NJ];
 } LwrLinks;
 
 /* Fills a link set from per-link mass[7] (kg), centre of mass com[7*3] (m, row-major x, y, z) and
