@@ -181,12 +181,6 @@ def _inputs(name):
         cols = {"q_ref[2]": 0.6 + 0.3 * np.sin(2 * np.pi * t), "q_ref[4]": -1.2 + 0.4 * t,
                 "qd_ref[2]": 0.6 * np.pi * np.cos(2 * np.pi * t), "f_tip[3]": -5.0 * np.sin(3 * t)}
         start = {"tool_length": 0.3, "h_internal": 4e-4}
-    elif name == "LWR4plusElastic":
-        # the same commands; its own (smaller) internal step, the command's rate clipped at the velocity
-        # limits instead of a safety stop, noise and latency as by default
-        cols = {"q_ref[2]": 0.6 + 0.3 * np.sin(2 * np.pi * t), "q_ref[4]": -1.2 + 0.4 * t,
-                "f_tip[3]": -5.0 * np.sin(3 * t)}
-        start = {"tool_length": 0.3, "saturate": True}
     elif name == "LWR4plusElastic":  # slower: the stiff elastic arm would reach its velocity limit (a stop)
         cols = {"q_ref[2]": 0.6 + 0.1 * np.sin(2 * np.pi * t), "q_ref[4]": -1.4 + 0.2 * t,
                 "f_tip[3]": -5.0 * np.sin(3 * t), "f_wall[1]": 2.0 * np.sin(5 * t), "s_wall": 0.1 + 0 * t}
@@ -491,14 +485,16 @@ def _c_me_nan_state(s):
     s.init()
     s.fmu.updateDiscreteStates()
     s.fmu.enterContinuousTimeMode()
-    x = np.zeros(14)
+    nx = len(s.md.derivatives)  # 14 (LWR4plus), 28 (LWR4plusElastic)
+    x = np.zeros(nx)
     x[3] = math.nan
-    s.fmu.setContinuousStates(x.ctypes.data_as(_dptr()), 14)
+    s.fmu.setContinuousStates(x.ctypes.data_as(_dptr()), nx)
 
 
 def _c_me_states_in_event_mode(s):
     s.init()
-    s.fmu.setContinuousStates(np.zeros(14).ctypes.data_as(_dptr()), 14)
+    nx = len(s.md.derivatives)
+    s.fmu.setContinuousStates(np.zeros(nx).ctypes.data_as(_dptr()), nx)
 
 
 def _c_me_wrong_nx(s):
@@ -558,6 +554,10 @@ ERROR_CASES = {
     "organ-zero-normal": (_c_organ_zero_normal, "OrganMotion", "cs",
                           ["fmi3ExitInitializationMode", "surface_normal", "zero length"]),
 }
+
+# the realistic arm refuses the same calls with the same messages (issue 11: both arm FMUs)
+ERROR_CASES.update({f"elastic-{case}": (func, "LWR4plusElastic", kind, words)
+                    for case, (func, fmu, kind, words) in list(ERROR_CASES.items()) if fmu == "LWR4plus"})
 
 
 def run_error_cases(paths: dict) -> dict:

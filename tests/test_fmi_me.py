@@ -70,12 +70,20 @@ def _start(q0, **extra):
     return s
 
 
-def test_me_rk4_matches_cs(lwr):
+#: Default internal RK4 step (s) of each arm FMU's CS interface (the elastic arm's: 5 per joint-control tick).
+ARM_H_INT = {"LWR4plus": H_INT, "LWR4plusElastic": 1.0 / 15000.0}
+
+
+@pytest.mark.parametrize("arm", list(ARM_H_INT))
+def test_me_rk4_matches_cs(arm):
     """Same method (RK4), same sub-step rule and the same derivative code: only rounding differs. The
-    tolerance 1e-12 rad (1e-10 rad/s) leaves ~1e4 ulp of q for the rounding of N * 2 sub-steps."""
+    tolerance 1e-12 rad (1e-10 rad/s) leaves ~1e4 ulp of q for the rounding of N * 2 sub-steps. The
+    elastic arm's joint-control ticks are time events of its ME interface and sub-step ends of its CS
+    interface: the same sub-steps (measured 9e-16 rad, 3e-13 rad/s, 2e-11 N m)."""
+    path, h_int = ensure_fmus()[arm], ARM_H_INT[arm]
     q0 = np.array(LWR4PLUS.q_start)
-    cs = _drive(FMU(lwr, "lwr"), _start(q0), q0)
-    me = _drive(MEModel(lwr, "lwr", Integrator("rk4", H_INT)), _start(q0), q0)
+    cs = _drive(FMU(path, "lwr"), _start(q0, h_internal=h_int), q0)
+    me = _drive(MEModel(path, "lwr", Integrator("rk4", h_int)), _start(q0, h_internal=h_int), q0)
     assert np.abs(cs[:, :7] - cs[0, :7]).max() > 0.01  # the arm moves
     d = np.abs(me - cs)
     assert d[:, :7].max() < 1e-12 and d[:, 14:17].max() < 1e-12

@@ -32,7 +32,7 @@ def test_archive_layout(fmus, name):
     assert f"binaries/linux64/{name}.so" in names
     for f in ("fmi2.c", "model_common.c", "model.h", "model.c", "model_vars.c", "model_vars.h", "README.txt"):
         assert f"sources/{f}" in names
-    if name == "LWR4plus":
+    if name.startswith("LWR4plus"):  # both arm FMUs
         for f in ("dynamics.c", "dynamics.h", "lwr4plus_params.c", "lwr4plus_params.h"):
             assert f"sources/{f}" in names
     assert not any(n.startswith("sources/fmi2Function") for n in names)  # FMI headers are not shipped
@@ -71,6 +71,29 @@ def test_parameters_generated_from_the_table(fmus):
     for i, value in enumerate(arrays["LWR_GRAVITY"], start=1):
         assert float(start[f"gravity[{i}]"]) == value
     assert float(start["tool_length"]) == lwr4plus.LWR4PLUS.tool_length
+
+
+def test_elastic_parameters_generated_from_the_realistic_set(fmus):
+    """LWR4plusElastic's start values are the realistic set's (lwr4plus.ELASTIC), element by element."""
+    with zipfile.ZipFile(fmus["LWR4plusElastic"]) as zf:
+        for fname, text in lwr4plus.c_sources().items():
+            assert zf.read(f"sources/{fname}").decode() == text
+    start = {v.name: v.start for v in read_model_description(str(fmus["LWR4plusElastic"])).modelVariables}
+    plant = lwr4plus.ELASTIC
+    expected = {**lwr4plus.fmu_link_parameters(plant)}
+    for name, column in (("K", "commanded_stiffness"), ("damping_ratio", "commanded_damping"),
+                         ("joint_stiffness", "joint_stiffness"), ("joint_damping", "joint_damping"),
+                         ("rotor_inertia", "rotor_inertia"), ("torque_noise", "torque_noise")):
+        expected.update({f"{name}[{i}]": v for i, v in enumerate(plant.column(column), 1)})
+    expected.update({f"q0[{i}]": v for i, v in enumerate(plant.arm.q_start, 1)})
+    expected.update({f"q_ref[{i}]": v for i, v in enumerate(plant.arm.q_start, 1)})
+    for name in ("friction_smoothing", "torque_loop_scale", "control_rate", "fri_period", "command_latency",
+                 "measurement_latency", "position_quantum", "position_noise", "torque_quantum"):
+        expected[name] = getattr(plant, name)
+    expected["tool_length"] = plant.arm.tool_length
+    assert len(expected) == 150  # 70 link values, 10 arrays of 7, 10 scalars
+    for name, value in expected.items():
+        assert float(start[name]) == pytest.approx(value, rel=1e-15, abs=0), name
 
 
 def test_up_to_date_fmu_is_not_rebuilt(fmus):

@@ -146,19 +146,26 @@ def _grid_rows(res, h, n):
     return np.flatnonzero(on_grid)[idx]
 
 
-@pytest.mark.parametrize("q_ref, h_internal, tol_q, tol_qd", [
+@pytest.mark.parametrize("arm, q_ref, h_internal, tol_q, tol_qd", [
     # small step: no torque saturation, RK4 is 4th order; CS error at 1e-4 s measured 1e-9 rad and
     # 1.1e-6 rad/s (against 5e-6 s), ME (rtol 1e-10) 8e-11 rad and 1.6e-8 rad/s: bounds with a x10 margin
-    ([0.015, 0.62, -0.02, -1.38, 0.03, 0.92, 0.04], 1e-4, 1e-8, 1e-5),
+    ("LWR4plus", [0.015, 0.62, -0.02, -1.38, 0.03, 0.92, 0.04], 1e-4, 1e-8, 1e-5),
     # large step: torques saturate, the kinks cut RK4 to low order; CS error at 2e-5 s measured
     # 8e-8 rad and 1.6e-5 rad/s, ME 1e-9 rad and 4e-7 rad/s
-    ([0.3, 0.8, -0.2, -1.2, 0.3, 1.1, 0.5], 2e-5, 1e-6, 1e-4),
-], ids=["smooth", "saturating"])
-def test_model_exchange_agrees_with_co_simulation(path, q_ref, h_internal, tol_q, tol_qd):
+    ("LWR4plus", [0.3, 0.8, -0.2, -1.2, 0.3, 1.1, 0.5], 2e-5, 1e-6, 1e-4),
+    # the elastic arm (command rate clipped at the velocity limits, `saturate`): the largest difference is
+    # in the wrist's 1 kHz joint modes in the first milliseconds; CS - ME measured 9.7e-7 rad, 4.8e-4 rad/s
+    # at the default 6.7e-5 s, 7.7e-8 rad at 3.3e-5 s, 3.8e-9 rad and 2.0e-6 rad/s at 1.6e-5 s (RK4's
+    # 4th order), in both cases: bounds with a x10 margin
+    ("LWR4plusElastic", [0.015, 0.62, -0.02, -1.38, 0.03, 0.92, 0.04], 1.6e-5, 4e-8, 2e-5),
+    ("LWR4plusElastic", [0.3, 0.8, -0.2, -1.2, 0.3, 1.1, 0.5], 1.6e-5, 4e-8, 2e-5),
+], ids=["smooth", "saturating", "elastic-smooth", "elastic-saturating"])
+def test_model_exchange_agrees_with_co_simulation(arm, q_ref, h_internal, tol_q, tol_qd):
     """A servo step response with gravity, friction and a tip force, integrated by the FMU's RK4 (CS) and
     by FMPy's CVode on the Model Exchange interface (rtol 1e-10), compared at every 1 ms output."""
+    path = fmu_path(arm)
     start = {f"q_ref[{i + 1}]": v for i, v in enumerate(q_ref)}
-    start.update({"f_tip[1]": 5.0, "f_tip[3]": -3.0})
+    start.update({"f_tip[1]": 5.0, "f_tip[3]": -3.0, **large_steps(path)})
     outputs = Q + QD + [f"p_tip[{i}]" for i in (1, 2, 3)]
     h, stop = 1e-3, 0.5
     cs = simulate_fmu(str(path), stop_time=stop, output_interval=h, output=outputs,
