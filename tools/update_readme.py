@@ -73,9 +73,10 @@ def readme_section() -> str:
 INTRO = """\
 ## Plant FMUs
 
-The two plants are FMUs built from C, for FMI 2.0 and FMI 3.0 (each one archive with Co-Simulation and
-Model Exchange, see [FMI 3.0](#fmi-30) below): `LWR4plus.fmu` (the arm with its joint servo and tool) and
-`OrganMotion.fmu` (breathing organ, trocar motion, tissue contact, or the paper's sinusoidal
+The plants are FMUs built from C, for FMI 2.0 and FMI 3.0 (each one archive with Co-Simulation and
+Model Exchange, see [FMI 3.0](#fmi-30) below): `LWR4plus.fmu` (the ideal rigid arm with its joint servo and
+tool), `LWR4plusElastic.fmu` (the realistic arm: elastic joints, the KUKA joint impedance controller at
+3 kHz, FRI latencies, sensor noise, safety stop) and `OrganMotion.fmu` (breathing organ, trocar motion, tissue contact, or the paper's sinusoidal
 disturbance). Build them with
 
 ```sh

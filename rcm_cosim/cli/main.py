@@ -33,7 +33,7 @@ from rcm_cosim.studies.runner import run_report
 
 
 def cmd_build_fmus(args: argparse.Namespace) -> int:
-    """Build the plant FMUs (LWR4plus, OrganMotion) and print their paths."""
+    """Build the plant FMUs (plants.build.FMU_NAMES) and print their paths."""
     versions = ("2.0", "3.0") if args.fmi_version == "all" else (args.fmi_version,)
     for version in versions:
         paths = build_fmus(out_dir=args.out_dir, force=args.force, fmi_version=version)

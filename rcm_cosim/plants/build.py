@@ -331,7 +331,7 @@ def ensure_fmus3(out_dir: str | os.PathLike | None = None) -> dict[str, Path]:
 
 
 def fmu_path(name: str, out_dir: str | os.PathLike | None = None, fmi_version: str = "2.0") -> Path:
-    """Path of one up-to-date FMU (``"LWR4plus"`` or ``"OrganMotion"``), building it if needed."""
+    """Path of one up-to-date FMU (one of :data:`FMU_NAMES`, e.g. ``"LWR4plus"``), building it if needed."""
     if name not in FMU_NAMES:
         raise FmuBuildError(f"unknown FMU {name!r} (known: {FMU_NAMES})")
     return _ensure(out_dir, _check_version(fmi_version))[name]
