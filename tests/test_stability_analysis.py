@@ -97,3 +97,23 @@ def test_pivot_command_is_refused():
         analysis.analyse(s, "xy")
     with pytest.raises(ValueError, match="plane"):
         analysis.analyse(sc.load("experiment-two-sine"), "yz")
+
+
+def test_variants_carry_simultaneous_and_disk_margins(result):
+    by = {v.name.split("@")[0]: v for v in result.variants}
+    # ideal arm with the delay: decoupled loops kT/(z(z-1)), so all at once is the worst loop, GM = 1/(kT)
+    d = by["delay"]
+    kT = 0.001 * max(d.k_per_s)
+    assert d.simultaneous_gain_margin_db == pytest.approx(-20 * math.log10(kT), rel=1e-5)
+    assert d.disk_gain_margin_db == min(a.disk_gain_margin_db for a in d.axes.values())
+    # with the arm: a uniform change on all five loops bites before any one loop's (issue 11: 6.7 dB)
+    dflt = by["default"]
+    assert dflt.simultaneous_gain_margin_db == pytest.approx(6.7, abs=0.05)
+    assert dflt.simultaneous_gain_margin_db < dflt.gain_margin_db
+    assert dflt.worst_gain_margin_db == min(dflt.gain_margin_db, dflt.disk_gain_margin_db,
+                                            dflt.simultaneous_gain_margin_db)
+    assert dflt.worst_phase_margin_deg <= min(dflt.phase_margin_deg, dflt.disk_phase_margin_deg)
+    assert dflt.meets_requirement is (dflt.worst_gain_margin_db >= 6 and dflt.worst_phase_margin_deg >= 45)
+    j = analysis.as_json(dflt)
+    for key in ("simultaneous_gain_margin_db", "disk_gain_margin_db", "disk_phase_margin_deg", "meets_requirement"):
+        assert key in j

@@ -56,7 +56,8 @@ def test_servo_and_delay_shrink_the_bound():
     from rcm_cosim.stability import servo as sv
 
     dt = 0.001
-    g = mpc.gains(mpc.MPCParams(dt=dt, q=(0.6,) * 3, r=(5e-4,) * 3))
+    # q/r = 600: the MPC alone meets 6 dB / 45 deg on its gain, phase and disk margins (q/r = 1200 misses the disk's)
+    g = mpc.gains(mpc.MPCParams(dt=dt, q=(0.3,) * 3, r=(5e-4,) * 3))
     arm = sv.servo_model(joint_model_from_table(np.array(lwr4plus.LWR4PLUS.q_start)), rb.load())
     srv = arm.discrete(dt, "xy", (1,))
     fp = _fp(dt)

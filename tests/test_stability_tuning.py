@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from rcm_cosim.laws import mpc
@@ -9,12 +10,32 @@ from rcm_cosim import scenario as sc
 from rcm_cosim.stability import models, tuning
 
 
+def _ideal_delay_limit():
+    """Largest kT for which L = kT/(z(z-1)) meets 6 dB / 45 deg on its classical and balanced disk margins.
+
+    Oracle on its own (numpy on a dense unit circle, no rcm_cosim code): classical GM = 1/(kT) and
+    PM >= 45 deg need kT <= 1/2 and kT <= 2 sin(pi/12) = 0.518; the disk margin alpha = 1/max|S - 1/2|
+    must give 2 atan(alpha/2) >= 45 deg (and then (1 + alpha/2)/(1 - alpha/2) >= 7.7 dB > 6 dB).
+    """
+    from scipy.optimize import brentq
+
+    z = np.exp(1j * np.linspace(1e-6, math.pi, 200001))
+
+    def alpha(kT):
+        L = kT / (z * (z - 1))
+        return 1.0 / np.max(np.abs(1 / (1 + L) - 0.5))
+
+    disk = brentq(lambda x: alpha(x) - 2 * math.tan(math.radians(22.5)), 0.05, 0.5, xtol=1e-10)
+    return min(0.5, 2 * math.sin(math.pi / 12), disk)
+
+
 @pytest.mark.parametrize("dt", [0.001, 0.01], ids=["1ms", "10ms"])
 def test_ideal_arm_with_delay_hits_the_closed_form_limit(dt):
-    # L = kT/(z(z-1)): GM = 1/(kT) -> 6 dB needs kT <= 1/2; PM >= 45 deg needs kT <= 2 sin(pi/12) = 0.518
+    limit = _ideal_delay_limit()
+    assert limit < 0.45  # the disk phase margin is the binding one
     t = tuning.tune(dt, servo=None, delay=True, planes=("xy",))
     kT = dt * t.k_axis
-    assert all(0.45 < x <= 0.5 for x in kT)
+    assert all(0.9 * limit < x <= limit * (1 + 1e-9) for x in kT), (kT, limit)
     assert t.check.passes
     # one step above the rounded weight fails
     q = list(t.params.q)
@@ -34,8 +55,15 @@ def arm():
     return servo.from_scenario(sc.load("experiment-one-zigzag"))
 
 
+PACKAGED_FAIL = pytest.mark.xfail(strict=True, reason=(
+    "issue 11 finding: with the requirement on the worst of the per-loop, disk and simultaneous margins "
+    "the packaged weights (tuned for per-loop GM/PM only) miss it (disk PM about 36 deg, simultaneous "
+    "GM 6.7 dB at 1 ms); the packaged scenarios are retuned outside this branch"))
+
+
 # every packaged scenario shares the start pose of experiment-one-zigzag; the check re-linearises
 # the arm if a scenario's start differs
+@PACKAGED_FAIL
 @pytest.mark.parametrize("name", sorted(sc.packaged()))
 def test_default_scenario_gains_pass_the_requirement(name, arm):
     from rcm_cosim.stability import servo
@@ -70,6 +98,7 @@ def test_tune_gamma_keeps_the_margins():
         assert ok.passes() and not over.passes()
 
 
+@PACKAGED_FAIL
 @pytest.mark.parametrize("name", [n for n in sorted(sc.packaged()) if sc.load(n).controller.kind == "mpc-fuzzy"])
 def test_default_fuzzy_gain_keeps_the_margins(name, arm):
     """The packaged fuzzy gains stay below the largest gain that keeps 6 dB / 45 deg (linear view)."""
@@ -86,3 +115,31 @@ def test_default_fuzzy_gain_keeps_the_margins(name, arm):
     g = mpc.gains(models.mpc_params(s))
     limit = tuning.tune_gamma(g, fp, arm, s.controller.delay, xi_norm2=sf.xi_norm2_along_path(fp, ref))
     assert np.all(np.asarray(fp.gamma) <= limit), f"{name}: gamma {fp.gamma} above {limit}"
+
+
+def test_simultaneous_gain_margin_of_the_packaged_weights(arm):
+    """Issue 11: per loop 9.21 dB (x) and 7.80 dB (theta_xz), but a uniform increase on all loops at once
+    destabilises at 6.7 dB; the characteristic loci (an independent route) cross at the same factor."""
+    from rcm_cosim.stability import margins as mg
+
+    s = sc.load("experiment-two-sine")
+    params = models.mpc_params(s)
+    c = tuning.check(params, arm, delay=True)
+    per_loop = {key: m.gain_margin_db for key, m in c.margins.items()}
+    assert per_loop[("xy", 0)] == pytest.approx(9.21, abs=0.01)
+    assert per_loop[("xz", 2)] == pytest.approx(7.80, abs=0.01)
+    sim = c.simultaneous
+    assert sim.gain_margin_db == pytest.approx(6.7, abs=0.05) and sim.gain_margin_db < min(per_loop.values())
+    # loci: where a branch crosses the negative real axis, -1/lambda (interpolated on the grid)
+    full = models.full_loop(mpc.gains(params), 1, arm.discrete_task(params.dt))
+    w, loci = mg.characteristic_loci_response(full.loop, mg.frequency_grid(params.dt, 20000))
+    factors = []
+    for b in loci:
+        for j in np.flatnonzero(np.sign(b.imag[:-1]) * np.sign(b.imag[1:]) < 0):
+            t = b.imag[j] / (b.imag[j] - b.imag[j + 1])
+            re = b.real[j] + t * (b.real[j + 1] - b.real[j])
+            if re < 0:
+                factors.append(-1.0 / re)
+    assert min(f for f in factors if f > 1) == pytest.approx(sim.gain_increase, rel=2e-3)
+    assert sim.omega_gain / (2 * math.pi) == pytest.approx(10.3, abs=0.1)
+    assert c.worst is not None and not c.passes  # the finding: the packaged weights miss the requirement

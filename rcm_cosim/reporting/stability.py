@@ -368,17 +368,27 @@ def _md_arm(a):
 
 def _md_variants(a):
     L = ["## Variants\n",
-         "Worst axis of the plane; GM/PM/DM: gain, phase, delay margins; dist: |e/d| of the position axis "
+         "Worst axis of the plane; GM/PM/DM: loop-at-a-time gain, phase, delay margins; disk: the worst per-loop "
+         "balanced disk margins; simultaneous: the same gain factor (or phase lag) on all five task-axis loops at "
+         "once (coupled 5-axis model, frequency of the critical pole); worst: the smallest of them, which the "
+         "requirement applies to; dist: |e/d| of the position axis "
          f"({a['plane'][1]}) at the breathing frequency {a['frequencies_hz']['breathing']} Hz.\n",
          "| variant | q | r | k (1/s) | delay | arm | stable | 5-axis model stable | isolated-axis stable | "
-         "GM (dB) | PM (deg) | DM (ms) | dist (dB) |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "GM (dB) | PM (deg) | DM (ms) | disk GM (dB) / PM (deg) | simultaneous GM (dB) / PM (deg) at (Hz) | "
+         "worst GM (dB) / PM (deg) | meets requirement | dist (dB) |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     fb = a["frequencies_hz"]["breathing"]
     for v in a["variants"]:
         L.append(f"| {v['name']} | {_f_list(v['q'])} | {_f_list(v['r'])} | {_f_list(v['k_per_s'])} | {v['delay']} | "
                  f"{v['arm']} | {v['stable']} | {v['full_stable']} | {v['isolated_stable']} | "
                  f"{_f(v['gain_margin_db'], '{:.2f}')} | "
                  f"{_f(v['phase_margin_deg'], '{:.1f}')} | {_f(_ms(v['delay_margin_s']), '{:.2f}')} | "
+                 f"{_f(v.get('disk_gain_margin_db'), '{:.2f}')} / {_f(v.get('disk_phase_margin_deg'), '{:.1f}')} | "
+                 f"{_f(v.get('simultaneous_gain_margin_db'), '{:.2f}')} / "
+                 f"{_f(v.get('simultaneous_phase_margin_deg'), '{:.1f}')} at "
+                 f"{_f(v.get('simultaneous_crossover_hz'), '{:.1f}')} | "
+                 f"{_f(v.get('worst_gain_margin_db'), '{:.2f}')} / {_f(v.get('worst_phase_margin_deg'), '{:.1f}')} | "
+                 f"{v.get('meets_requirement')} | "
                  f"{_f(v['disturbance_gain_db'].get(str(fb)), '{:.2f}') if v['stable'] else 'unstable'} |")
     L.append("")
     return L
@@ -463,14 +473,18 @@ def _md_tuning(a):
     if not t:
         return []
     L = ["## Tuning\n",
-         f"Requirement: GM >= {t['requirement']['gm_db']} dB, PM >= {t['requirement']['pm_deg']} deg on every "
-         "task axis loop (coupled), with the delay and the arm. Largest q (r fixed) meeting it, rounded down "
+         f"Requirement: GM >= {t['requirement']['gm_db']} dB, PM >= {t['requirement']['pm_deg']} deg on the worst "
+         "of every task axis loop's gain, phase and disk margins (coupled) and the simultaneous margins of all five "
+         "loops, with the delay and the arm. Largest q (r fixed) meeting it, rounded down "
          "to two digits; the isolated-axis search is its starting point.\n",
-         "| dt (ms) | q | r | k (1/s) | limiting loops | isolated-axis search q |\n|---|---|---|---|---|---|"]
+         "| dt (ms) | q | r | k (1/s) | passes | least slack | simultaneous GM (dB) / PM (deg) | limiting loops | "
+         "isolated-axis search q |\n|---|---|---|---|---|---|---|---|---|"]
     for dt_key, x in t["by_dt"].items():
         iso = _f_list(x["isolated_q"]) if x.get("isolated_q") else "-"
+        sim = x.get("simultaneous") or {}
         L.append(f"| {float(dt_key) * 1e3:g} | {_f_list(x['q'])} | {_f_list(x['r'])} | {_f_list(x['k_per_s'])} | "
-                 f"{x['limiting']} | {iso} |")
+                 f"{x['passes']} | {x.get('worst', '-')} | {_f(sim.get('gain_margin_db'), '{:.2f}')} / "
+                 f"{_f(sim.get('phase_margin_deg'), '{:.1f}')} | {x['limiting']} | {iso} |")
     L.append("")
     return L
 

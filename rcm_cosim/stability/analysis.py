@@ -144,7 +144,16 @@ class AxisResult:
 
 @dataclass(frozen=True)
 class VariantResult:
-    """One variant over the plane's three axes (``axes`` by label); the worst axis at the top level."""
+    """One variant over the plane's three axes (``axes`` by label); the worst axis at the top level.
+
+    ``gain_margin_db``, ``phase_margin_deg`` (dB, deg) are the worst loop-at-a-time margins,
+    ``disk_gain_margin_db``, ``disk_phase_margin_deg`` the worst per-loop disk margins, and the
+    ``simultaneous_*`` margins those of the same gain factor (``simultaneous_critical_factor``, -) or
+    phase lag on all five task-axis loops at once (the coupled 5-axis model, so the same in both
+    planes; the frequency of its critical pole in Hz). ``worst_gain_margin_db``,
+    ``worst_phase_margin_deg`` are the smallest of them all, and ``meets_requirement`` says whether
+    they meet the requirement (:class:`rcm_cosim.stability.margins.Requirement`).
+    """
 
     name: str
     dt_s: float
@@ -161,6 +170,15 @@ class VariantResult:
     gain_margin_db: float | None
     phase_margin_deg: float | None
     delay_margin_s: float | None
+    disk_gain_margin_db: float | None
+    disk_phase_margin_deg: float | None
+    simultaneous_gain_margin_db: float | None
+    simultaneous_phase_margin_deg: float | None
+    simultaneous_critical_factor: float | None
+    simultaneous_crossover_hz: float | None
+    worst_gain_margin_db: float | None
+    worst_phase_margin_deg: float | None
+    meets_requirement: bool
     disturbance_gain_db: dict
     axes: dict
 
@@ -178,7 +196,8 @@ class ArmSummary:
 
 @dataclass(frozen=True)
 class DtTuning:
-    """The tuned weights at one sample time and the margins of every loop (by ``plane[axis]``)."""
+    """The tuned weights at one sample time, the margins of every loop (by ``plane[axis]``): gain and
+    phase, disk; the simultaneous margins of all five loops; the loop with the least slack (``worst``)."""
 
     source: str
     passes: bool
@@ -188,6 +207,9 @@ class DtTuning:
     k_per_s: list
     limiting: dict
     margins: dict
+    disk_margins: dict = field(default_factory=dict)
+    simultaneous: MarginPair | None = field(default=None, metadata=OPTIONAL)
+    worst: str = ""
 
 
 @dataclass(frozen=True)
@@ -439,8 +461,8 @@ def _worst(values):
     return min(xs) if xs else None
 
 
-def variant_analysis(name, params, delay, servo, plane, freqs_hz, omega=None):
-    """One variant over the plane's three axes; worst axis at the top level.
+def variant_analysis(name, params, delay, servo, plane, freqs_hz, omega=None, requirement=mg.Requirement()):
+    """One variant over the plane's three axes; worst axis at the top level, with the simultaneous margins.
 
     Parameters
     ----------
@@ -454,6 +476,8 @@ def variant_analysis(name, params, delay, servo, plane, freqs_hz, omega=None):
         Disturbance frequencies (Hz).
     omega : array_like or None
         Frequency grid (rad/s).
+    requirement : rcm_cosim.stability.margins.Requirement
+        Checked on the worst of the per-loop, disk and simultaneous margins.
 
     Returns
     -------
@@ -478,8 +502,27 @@ def variant_analysis(name, params, delay, servo, plane, freqs_hz, omega=None):
         gain_margin_db=_worst(v.gain_margin_db for v in vals),
         phase_margin_deg=_worst(v.phase_margin_deg for v in vals),
         delay_margin_s=_worst(v.delay_margin_s for v in vals),
+        **_worst_of_margins(vals, mg.simultaneous_margins(full.loop), requirement),
         disturbance_gain_db=pos.disturbance_gain_db, axes=axes)
     return info, loops
+
+
+def _worst_of_margins(axes, sim, requirement):
+    """The disk, simultaneous and worst-of fields of a VariantResult from its axis results and the
+    simultaneous margins (:class:`rcm_cosim.stability.margins.SimultaneousMargins`) of its 5-axis loop."""
+    dgm = _worst(v.disk_gain_margin_db for v in axes)
+    dpm = _worst(v.disk_phase_margin_deg for v in axes)
+    gms = [v.gain_margin_db for v in axes] + [dgm, sim.gain_margin_db]
+    pms = [v.phase_margin_deg for v in axes] + [dpm, sim.phase_margin_deg]
+    stable = all(v.stable for v in axes) and sim.stable
+    return {"disk_gain_margin_db": dgm, "disk_phase_margin_deg": dpm,
+            "simultaneous_gain_margin_db": sim.gain_margin_db, "simultaneous_phase_margin_deg": sim.phase_margin_deg,
+            "simultaneous_critical_factor": sim.gain_increase,
+            "simultaneous_crossover_hz": sim.omega_gain / (2 * math.pi),
+            "worst_gain_margin_db": _worst(gms) if stable else None,
+            "worst_phase_margin_deg": _worst(pms) if stable else None,
+            "meets_requirement": bool(stable and requirement.slack([g for g in gms if g is not None],
+                                                                   [p for p in pms if p is not None]) >= 0)}
 
 
 def _horizons(scenario):
@@ -680,7 +723,12 @@ def _tuning_at(scenario, dt, servo, given, req):
         q=list(tn.params.q), r=list(tn.params.r), k_per_s=tn.k_axis.tolist(),
         limiting={int(i): (list(v) if v else None) for i, v in tn.limiting.items()},
         margins={f"{pl}[{ax}]": MarginPair(m.gain_margin_db, m.phase_margin_deg)
-                 for (pl, ax), m in tn.check.margins.items()})
+                 for (pl, ax), m in tn.check.margins.items()},
+        disk_margins={f"{pl}[{ax}]": MarginPair(m.disk_gain_margin_db, m.disk_phase_margin_deg)
+                      for (pl, ax), m in tn.check.margins.items()},
+        simultaneous=None if tn.check.simultaneous is None else MarginPair(
+            tn.check.simultaneous.gain_margin_db, tn.check.simultaneous.phase_margin_deg),
+        worst="{}[{}]".format(*tn.check.worst))
     return tn, summary
 
 
@@ -780,7 +828,7 @@ def _all_variants(scenario, plane, servo, freqs_hz, dts, tuned, req, step):
         tn, tuning_info[str(dt)] = _tuning_at(scenario, dt, servo, given, req)
         for name, params, d, srv in _variants(scenario, dt, servo, tn.params):
             step(f"margins of {name}")
-            info, loops = variant_analysis(name, params, d, srv, plane, freqs_hz)
+            info, loops = variant_analysis(name, params, d, srv, plane, freqs_hz, requirement=req)
             variants.append(info)
             if math.isclose(dt, dt0):
                 loops_plot[name] = loops

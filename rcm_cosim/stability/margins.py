@@ -19,7 +19,20 @@ crossovers (``|L| = 1``), the one closest to -1 on the unit circle (smallest ``|
 python-control's choice), signed, in (-180, 180] deg. Delay margin: the smallest extra
 continuous-time delay (s) that brings some gain crossover to -180 deg,
 ``min_i pm_i / omega_i`` with ``pm_i`` in [0, 360) deg; 0 if the closed loop is unstable.
-Disk margins: ``control.disk_margins`` (balanced, skew 0) on the same grid.
+Disk margins (balanced, skew 0): ``alpha = 1 / max |S - 1/2|`` over the grid, the peak refined on
+the exact response, disk gain margin ``(1 + alpha/2)/(1 - alpha/2)`` and disk phase margin
+``2 atan(alpha/2)`` (the closed forms of the balanced disk); ``control.disk_margins`` on the same grid
+is kept beside them (``Margins.python_control``).
+
+Simultaneous margins of a multi-loop system (:func:`simultaneous_margins`): the same factor ``c``
+(or phase lag ``phi``) on every loop at once, ``c L`` closed with unit negative feedback. They are
+found on the closed loop's poles (the factor at which the largest pole modulus reaches 1, by bisection),
+not from one loop at a time; the characteristic loci (:func:`characteristic_loci_response`, the
+eigenvalues of ``L(exp(j omega dt))``) give the same numbers where a locus crosses the negative real
+axis (``c = -1/lambda``) or the unit circle.
+
+Requirement (:class:`Requirement`, 6 dB / 45 deg): on the worst of the per-loop gain and phase
+margins, the per-loop disk margins and the simultaneous margins.
 """
 
 from __future__ import annotations
@@ -30,7 +43,7 @@ from dataclasses import dataclass, field
 
 import control as ct
 import numpy as np
-from scipy.optimize import brentq
+from scipy.optimize import brentq, linear_sum_assignment, minimize_scalar
 
 from rcm_cosim.stability import models
 
@@ -49,6 +62,19 @@ class Requirement:
 
     gm_db: float = 6.0
     pm_deg: float = 45.0
+
+    def slack(self, gain_margins_db, phase_margins_deg):
+        """Smallest excess over the requirement (dB or deg) of the given margins; -inf if one is NaN.
+
+        Parameters
+        ----------
+        gain_margins_db : iterable of float
+            Every gain margin that must meet ``gm_db`` (per-loop, disk, simultaneous) (dB).
+        phase_margins_deg : iterable of float
+            Every phase margin that must meet ``pm_deg`` (deg).
+        """
+        s = [g - self.gm_db for g in gain_margins_db] + [p - self.pm_deg for p in phase_margins_deg]
+        return -math.inf if not s or any(math.isnan(x) for x in s) else min(s)
 
 
 def _check_siso(L):
@@ -143,11 +169,13 @@ class Margins:
     gm_at_nyquist : bool
         True when the reported gain margin is the crossover at ``z = -1``.
     disk_margin : float
-        Balanced disk margin alpha (-).
+        Balanced disk margin alpha (-) (closed form on the grid, peak refined; module docstring).
     disk_gain_margin_db : float
         Disk-based gain margin (dB).
     disk_phase_margin_deg : float
         Disk-based phase margin (deg).
+    omega_disk : float
+        Frequency of the disk margin (rad/s).
     peak_sensitivity : float
         ``max |S|`` on the grid (-), ``S = 1/(1+L)``.
     peak_complementary : float
@@ -159,7 +187,8 @@ class Margins:
     gain_crossovers : tuple of (float, float)
         All gain crossovers as (omega rad/s, phase margin deg).
     python_control : dict
-        ``control.stability_margins`` on the same loop: gm (-), pm (deg), wpc, wgc (rad/s).
+        ``control.stability_margins`` on the same loop: gm (-), pm (deg), wpc, wgc (rad/s); and
+        ``control.disk_margins`` (balanced): disk_margin (-), disk_gm_db (dB), disk_pm_deg (deg).
     """
 
     gain_margin: float
@@ -179,11 +208,20 @@ class Margins:
     phase_crossovers: tuple = ()
     gain_crossovers: tuple = ()
     python_control: dict = field(default_factory=dict)
+    omega_disk: float = math.nan
+
+    def slack(self, requirement):
+        """Smallest excess (dB or deg) of the gain, phase and disk margins over ``requirement``;
+        -inf if the loop is known to be unstable or a margin is undefined."""
+        if self.stable is False:
+            return -math.inf
+        return requirement.slack((self.gain_margin_db, self.disk_gain_margin_db),
+                                 (self.phase_margin_deg, self.disk_phase_margin_deg))
 
     def passes(self, gm_db=6.0, pm_deg=45.0):
-        """True if the loop is stable (when known) with ``GM >= gm_db`` and ``PM >= pm_deg``."""
-        return (self.stable is not False and self.gain_margin_db >= gm_db
-                and self.phase_margin_deg >= pm_deg)
+        """True if the loop is stable (when known) and its gain, phase and disk margins all meet
+        ``gm_db`` (dB) and ``pm_deg`` (deg)."""
+        return self.slack(Requirement(gm_db, pm_deg)) >= 0
 
 
 def _db(x):
@@ -204,8 +242,8 @@ def margins(L, omega=None, closed_loop_poles=None, full=True):
     closed_loop_poles : array_like or None
         Poles of the closed loop, for the stability verdict and the delay margin.
     full : bool
-        Also compute the disk margins and python-control's ``stability_margins``
-        (slower); without, those fields are NaN / empty.
+        Also run python-control's ``stability_margins`` and ``disk_margins`` (slower; kept in
+        ``Margins.python_control`` for comparison); without, that dict is empty.
 
     Returns
     -------
@@ -233,7 +271,8 @@ def margins(L, omega=None, closed_loop_poles=None, full=True):
     with np.errstate(all="ignore"):
         S = 1.0 / (1.0 + Lw)
         Tc = Lw / (1.0 + Lw)
-    dmarg, dgm, dpm, pc_dict = _full_margins(L, w) if full else (math.nan, math.nan, math.nan, {})
+    dmarg, dgm, dpm, w_disk = disk_margin(L, w, Lw)
+    pc_dict = _python_control_margins(L, w) if full else {}
     return Margins(
         gain_margin=float(gm), gain_margin_db=_db(gm), phase_margin_deg=float(pm),
         delay_margin_s=float(dm), omega_gain_crossover=float(wgc), omega_phase_crossover=float(wpc),
@@ -241,7 +280,7 @@ def margins(L, omega=None, closed_loop_poles=None, full=True):
         disk_gain_margin_db=float(dgm), disk_phase_margin_deg=float(dpm),
         peak_sensitivity=float(np.max(np.abs(S))), peak_complementary=float(np.max(np.abs(Tc))),
         stable=stable, phase_crossovers=tuple(pcs), gain_crossovers=tuple(gcs),
-        python_control=pc_dict,
+        python_control=pc_dict, omega_disk=float(w_disk),
     )
 
 
@@ -316,17 +355,65 @@ def _phase_and_delay_margins(gcs, stable):
     return wgc, pm, dm
 
 
-def _full_margins(L, w):
-    """Disk margins (alpha -, dB, deg) and python-control's ``stability_margins`` (dict) of ``L``."""
-    dmarg = dgm = dpm = math.nan
+def disk_margin(L, omega=None, Lw=None):
+    """Balanced disk margin of a discrete SISO loop (module docstring), peak refined on the exact response.
+
+    Parameters
+    ----------
+    L : control.StateSpace or control.TransferFunction
+        Discrete SISO loop transfer.
+    omega : array_like or None
+        Grid (rad/s) up to ``pi/dt``; default :func:`frequency_grid`.
+    Lw : array_like or None
+        ``L`` on ``omega``, if the caller has it.
+
+    Returns
+    -------
+    alpha : float
+        Disk margin (-), ``1 / max |S - 1/2|``.
+    gain_margin_db : float
+        Disk gain margin ``20 log10((1 + alpha/2)/(1 - alpha/2))`` (dB); inf for ``alpha >= 2``.
+    phase_margin_deg : float
+        Disk phase margin ``2 atan(alpha/2)`` (deg), 90 for ``alpha >= 2``.
+    omega : float
+        Frequency of the peak (rad/s).
+    """
+    L = _check_siso(L)
+    w = _grid_to_nyquist(L, omega)
+    Lw = evaluate(L, w) if Lw is None else np.asarray(Lw)
+
+    def dist(x):  # |S - 1/2| = |1 - L| / (2 |1 + L|)
+        v = evaluate(L, [x])[0]
+        return abs(1.0 - v) / (2.0 * abs(1.0 + v))
+
+    with np.errstate(all="ignore"):
+        d = np.abs(1.0 - Lw) / (2.0 * np.abs(1.0 + Lw))
+    i = int(np.nanargmax(d))
+    w_pk, d_pk = w[i], d[i]
+    if 0 < i < len(w) - 1:
+        r = minimize_scalar(lambda x: -dist(x), bounds=(w[i - 1], w[i + 1]), method="bounded",
+                            options={"xatol": 1e-10 * w[i]})
+        if -r.fun > d_pk:
+            w_pk, d_pk = float(r.x), -float(r.fun)
+    alpha = 1.0 / d_pk
+    if alpha >= 2.0:
+        return alpha, math.inf, 90.0, w_pk
+    return alpha, _db((1 + alpha / 2) / (1 - alpha / 2)), math.degrees(2 * math.atan(alpha / 2)), w_pk
+
+
+def _python_control_margins(L, w):
+    """python-control's ``stability_margins`` and balanced ``disk_margins`` of ``L`` (dict, for comparison)."""
+    out = {}
     try:
-        dmarg, dgm, dpm = ct.disk_margins(L, w, skew=0.0)
+        dm, dgm, dpm = ct.disk_margins(L, w, skew=0.0)
+        out.update(disk_margin=float(dm), disk_gm_db=float(dgm), disk_pm_deg=float(dpm))
     except Exception as exc:  # noqa: BLE001 - keep the margins usable, say why
         warnings.warn(f"control.disk_margins failed on {L.name!r}: {exc}", stacklevel=3)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         pc = ct.stability_margins(L)
-    return dmarg, dgm, dpm, {"gm": float(pc[0]), "pm": float(pc[1]), "wpc": float(pc[3]), "wgc": float(pc[4])}
+    out.update(gm=float(pc[0]), pm=float(pc[1]), wpc=float(pc[3]), wgc=float(pc[4]))
+    return out
 
 
 def loop_margins(loop, omega=None, axis=None, full=True):
@@ -461,3 +548,183 @@ def mismatch(L, gain_scales=(0.5, 1.0, 1.5, 2.0), extra_delays=(0, 1, 2), omega=
                                      spectral_radius=rho, gain_margin_db=m.gain_margin_db,
                                      phase_margin_deg=m.phase_margin_deg))
     return out
+
+
+# ---------------------------------------------------------------------------------------------- multi-loop
+
+@dataclass(frozen=True)
+class SimultaneousMargins:
+    """Margins of a square multi-loop system for the same change on every loop at once.
+
+    Attributes
+    ----------
+    gain_margin : float
+        Of :attr:`gain_increase` and :attr:`gain_decrease`, the factor closest to 1 in the log sense
+        (python-control's choice for one loop) (-); NaN if the closed loop is unstable.
+    gain_margin_db : float
+        The same in dB.
+    gain_increase : float
+        Smallest factor ``c > 1`` on all loops at which the closed loop turns unstable (-); inf if
+        none up to ``c_max``.
+    gain_decrease : float
+        Largest factor ``c < 1`` at which it turns unstable (-); 0 if none down to ``1/c_max``.
+    phase_margin_deg : float
+        Smallest phase lag ``phi`` (``exp(-j phi)`` on all loops) at which it turns unstable (deg);
+        inf if none up to 180 deg.
+    omega_gain : float
+        Frequency of the closed-loop pole on the unit circle at ``gain_increase`` (rad/s); NaN if none.
+    omega_phase : float
+        The same at the phase margin (rad/s).
+    stable : bool
+        The closed loop at ``c = 1``.
+    spectral_radius : float
+        Largest closed-loop pole modulus at ``c = 1`` (-).
+    """
+
+    gain_margin: float
+    gain_margin_db: float
+    gain_increase: float
+    gain_decrease: float
+    phase_margin_deg: float
+    omega_gain: float
+    omega_phase: float
+    stable: bool
+    spectral_radius: float
+
+    def slack(self, requirement):
+        """Excess (dB or deg) of the simultaneous gain and phase margins over ``requirement``."""
+        if not self.stable:
+            return -math.inf
+        return requirement.slack((self.gain_margin_db,), (self.phase_margin_deg,))
+
+
+def _check_square(L):
+    if not isinstance(L, (ct.StateSpace, ct.TransferFunction)):
+        raise TypeError(f"loop transfer must be a control.StateSpace or TransferFunction, "
+                        f"got {type(L).__name__}")
+    if L.ninputs != L.noutputs:
+        raise ValueError(f"loop transfer must be square, got {L.noutputs}x{L.ninputs}")
+    if L.isctime() or L.dt is True or not L.dt:
+        raise ValueError(f"loop transfer must be discrete with a numeric dt, got dt = {L.dt!r}")
+    return ct.ss(L)
+
+
+def closed_loop_poles(L, g=1.0):
+    """Poles of ``g L`` closed with unit negative feedback, ``g`` real or complex (-).
+
+    ``A - g B (I + g D)^-1 C`` of the state-space form of ``L``.
+    """
+    S = _check_square(L)
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (S.A, S.B, S.C, S.D))
+    if A.size == 0:
+        return np.zeros(0, dtype=complex)
+    K = g * np.linalg.solve(np.eye(D.shape[0]) + g * D, C)
+    return np.linalg.eigvals(A - B @ K)
+
+
+def _rho(L, g):
+    p = closed_loop_poles(L, g)
+    return float(np.max(np.abs(p))) if p.size else 0.0
+
+
+def _first_unstable(rho, grid, rel_tol, log=True):
+    """First parameter of the increasing ``grid`` where ``rho >= 1``, refined by bisection; None if none."""
+    prev = None
+    for x in grid:
+        if rho(x) >= 1.0:
+            if prev is None:
+                return x
+            lo, hi = prev, x
+            while (hi / lo - 1.0 if log else hi - lo) > rel_tol:
+                mid = math.sqrt(lo * hi) if log else 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if rho(mid) < 1.0 else (lo, mid)
+            return hi
+        prev = x
+    return None
+
+
+def _omega_on_circle(L, g, dt):
+    """Frequency (rad/s) of the closed-loop pole of ``g L`` nearest the unit circle."""
+    p = closed_loop_poles(L, g)
+    return float(abs(np.angle(p[np.argmax(np.abs(p))])) / dt) if p.size else math.nan
+
+
+def simultaneous_margins(L, c_max=1e3, rel_tol=1e-7, scan=1.05):
+    """Gain and phase margins of a square discrete loop for the same change on every loop at once.
+
+    The closed loop is ``c L`` (or ``exp(-j phi) L``) with unit negative feedback; the margin is the
+    change at which its largest pole modulus reaches 1, found by a scan (factor ``scan`` in ``c``,
+    1 deg in ``phi``) and bisection. This assumes, like any gain margin, that the unstable region is
+    entered at the first crossing found; the characteristic loci
+    (:func:`characteristic_loci_response`) show every crossing.
+
+    Parameters
+    ----------
+    L : control.StateSpace or control.TransferFunction
+        Discrete square loop transfer (negative feedback convention), e.g.
+        :attr:`rcm_cosim.stability.models.FullLoop.loop`.
+    c_max : float
+        Search range of the gain factor, ``[1/c_max, c_max]`` (-).
+    rel_tol : float
+        Relative tolerance of the factors, absolute (rad) of the phase.
+    scan : float
+        Step factor of the scan (-).
+
+    Returns
+    -------
+    SimultaneousMargins
+    """
+    S = _check_square(L)
+    dt = float(S.dt)
+    rho1 = _rho(S, 1.0)
+    stable = rho1 < 1.0 - 1e-9
+    if not stable:
+        nan = math.nan
+        return SimultaneousMargins(nan, nan, nan, nan, nan, nan, nan, False, rho1)
+    n = int(math.ceil(math.log(c_max) / math.log(scan)))
+    up = _first_unstable(lambda c: _rho(S, c), scan ** np.arange(1, n + 1), rel_tol)
+    down = _first_unstable(lambda x: _rho(S, 1.0 / x), scan ** np.arange(1, n + 1), rel_tol)
+    phi = _first_unstable(lambda f: _rho(S, np.exp(-1j * f)), np.radians(np.arange(1.0, 181.0)), rel_tol,
+                          log=False)
+    inc = math.inf if up is None else float(up)
+    dec = 0.0 if down is None else float(1.0 / down)
+    gm = inc if (dec == 0.0 or abs(math.log(inc)) <= abs(math.log(dec))) else dec
+    return SimultaneousMargins(
+        gain_margin=gm, gain_margin_db=_db(gm), gain_increase=inc, gain_decrease=dec,
+        phase_margin_deg=math.inf if phi is None else math.degrees(phi),
+        omega_gain=_omega_on_circle(S, inc, dt) if up is not None else math.nan,
+        omega_phase=_omega_on_circle(S, np.exp(-1j * phi), dt) if phi is not None else math.nan,
+        stable=True, spectral_radius=rho1)
+
+
+def characteristic_loci_response(L, omega=None):
+    """Characteristic loci: the eigenvalues of ``L(exp(j omega dt))``, sorted into continuous branches.
+
+    ``c L`` closed with unit negative feedback has a pole on the unit circle at ``omega`` when an
+    eigenvalue equals ``-1/c`` there: where a branch crosses the negative real axis its ``-1/lambda``
+    is a critical factor for a gain change on all loops at once.
+
+    Parameters
+    ----------
+    L : control.StateSpace or control.TransferFunction
+        Discrete square loop transfer.
+    omega : array_like or None
+        Grid (rad/s) up to ``pi/dt``; default :func:`frequency_grid`.
+
+    Returns
+    -------
+    omega : numpy.ndarray
+        Frequencies (rad/s), the Nyquist frequency last.
+    loci : numpy.ndarray of complex, shape (n_loops, len(omega))
+        Branch ``i`` at each frequency (-); consecutive points matched by nearest distance.
+    """
+    S = _check_square(L)
+    w = _grid_to_nyquist(S, omega)
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (S.A, S.B, S.C, S.D))
+    z = np.exp(1j * w * S.dt)
+    X = np.linalg.solve(z[:, None, None] * np.eye(A.shape[0]) - A, np.broadcast_to(B, (z.size,) + B.shape))
+    lam = np.linalg.eigvals(C @ X + D)
+    for k in range(1, len(w)):
+        _, j = linear_sum_assignment(np.abs(lam[k - 1][:, None] - lam[k][None, :]))
+        lam[k] = lam[k][j]
+    return w, lam.T

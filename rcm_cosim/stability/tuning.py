@@ -29,6 +29,7 @@ loop is ``k_i`` times a plant; the phase margin can jump when a resonance peak r
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -41,7 +42,7 @@ from rcm_cosim.stability import margins as mg
 from rcm_cosim.stability import models
 from rcm_cosim.stability.margins import Requirement
 
-__all__ = ["Requirement", "Check", "Tuning", "axis_loop", "check", "tune", "tune_gamma"]
+__all__ = ["Requirement", "Check", "Tuning", "axis_loop", "check", "simultaneous", "tune", "tune_gamma"]
 
 PLANES = models.PLANES
 
@@ -72,6 +73,10 @@ def axis_loop(params, plane, axis, servo=None, delay=True, coupled=True, name=No
     return models.build(g, axes=(axis,), delay=int(delay), servo=srv, name=name or f"{plane}[{axis}]")
 
 
+SIMULTANEOUS = ("all", "simultaneous")
+"""The key of the simultaneous margins in :attr:`Check.worst` and the tuning's ``limiting`` loops."""
+
+
 @dataclass(frozen=True)
 class Check:
     """Margins of every loop of one set of weights.
@@ -80,12 +85,16 @@ class Check:
     ----------
     params : rcm_cosim.laws.mpc.MPCParams
     margins : dict
-        ``(plane, axis) -> Margins``.
+        ``(plane, axis) -> Margins`` (loop at a time, with the disk margins).
     passes : bool
-        Every loop stable and meeting the requirement.
+        Every loop stable and the worst of the per-loop gain, phase and disk margins and the
+        simultaneous margins meeting the requirement.
     worst : tuple
-        ``(plane, axis)`` with the smallest slack (dB or deg over the requirement).
+        ``(plane, axis)`` with the smallest slack (dB or deg over the requirement), or
+        :data:`SIMULTANEOUS` when the simultaneous margins have it.
     coupled : bool
+    simultaneous : rcm_cosim.stability.margins.SimultaneousMargins or None
+        The same gain or phase change on all five task-axis loops at once (None: not checked).
     """
 
     params: mpc.MPCParams
@@ -93,13 +102,17 @@ class Check:
     passes: bool
     worst: tuple
     coupled: bool = True
+    simultaneous: mg.SimultaneousMargins | None = None
 
 
-def _slack(m, req):
-    if m.stable is False:
-        return -math.inf
-    s = min(m.gain_margin_db - req.gm_db, m.phase_margin_deg - req.pm_deg)
-    return -math.inf if math.isnan(s) else s
+def _verdict(params, margins, sim, requirement, coupled):
+    """The Check of per-loop margins and simultaneous margins against ``requirement``."""
+    slack = {key: m.slack(requirement) for key, m in margins.items()}
+    if sim is not None:
+        slack[SIMULTANEOUS] = sim.slack(requirement)
+    worst = min(slack, key=lambda key: slack[key])
+    return Check(params=params, margins=margins, passes=all(v >= 0 for v in slack.values()), worst=worst,
+                 coupled=bool(coupled), simultaneous=sim)
 
 
 def _loops(planes, axes):
@@ -123,9 +136,32 @@ def _pivot_margins(params, servo, delay, pivot, omega, full):
             for key, L in zip(models.TASK_AXES, fl.at_a_time)}
 
 
+def simultaneous(params, servo=None, delay=True, pivot=None):
+    """Simultaneous margins of the five task-axis loops of ``params`` (the coupled 5-axis model).
+
+    Parameters
+    ----------
+    params : rcm_cosim.laws.mpc.MPCParams
+    servo : ServoModel or None
+        None: the ideal arm (decoupled axes: the smallest per-axis margin).
+    delay : bool or int
+    pivot : array_like, shape (2, 3), or None
+        See :func:`check`.
+
+    Returns
+    -------
+    rcm_cosim.stability.margins.SimultaneousMargins
+    """
+    st = None if servo is None else servo.discrete_task(params.dt)
+    return mg.simultaneous_margins(models.full_loop(mpc.gains(params), int(delay), st, pivot=pivot).loop)
+
+
 def check(params, servo=None, delay=True, requirement=Requirement(), planes=PLANES, axes=(0, 1, 2),
-          omega=None, full=False, coupled=True, pivot=None):
+          omega=None, full=False, coupled=True, pivot=None, with_simultaneous=True):
     """Check the margins of the loops of ``params`` against a requirement.
+
+    The requirement applies to the worst of the loop-at-a-time gain and phase margins, the per-loop
+    disk margins and (``with_simultaneous``) the simultaneous margins of all five task-axis loops.
 
     Parameters
     ----------
@@ -138,12 +174,15 @@ def check(params, servo=None, delay=True, requirement=Requirement(), planes=PLAN
     omega : array_like or None
         Frequency grid (rad/s).
     full : bool
-        Also disk margins and python-control's margins (slower).
+        Also python-control's margins (slower).
     coupled : bool
         See :func:`axis_loop` (ignored for the ideal arm, whose axes are decoupled).
     pivot : array_like, shape (2, 3), or None
         The block's pivot command (:func:`rcm_cosim.stability.models.full_loop`): the five task axes of
         its full loop, each broken alone (needs ``servo``; `planes` and `axes` are then not used).
+    with_simultaneous : bool
+        Also require the simultaneous margins (:func:`simultaneous`); the isolated-axis search of
+        :func:`tune` leaves them out (it checks one axis at a time).
 
     Returns
     -------
@@ -153,19 +192,13 @@ def check(params, servo=None, delay=True, requirement=Requirement(), planes=PLAN
         if servo is None:
             raise ValueError("the pivot command's check needs the arm model (servo)")
         res = _pivot_margins(params, servo, delay, pivot, omega, full)
-        slack = {key: _slack(m, requirement) for key, m in res.items()}
-        worst = min(slack, key=lambda key: slack[key])
-        return Check(params=params, margins=res, passes=all(v >= 0 for v in slack.values()), worst=worst,
-                     coupled=True)
-    keys = _loops(planes, axes) if (coupled and servo is not None) else [(p, a) for p in planes for a in axes]
-    res = {}
-    for plane, a in keys:
-        loop = axis_loop(params, plane, a, servo, delay, coupled)
-        res[(plane, a)] = mg.loop_margins(loop, omega=omega, full=full)
-    slack = {key: _slack(m, requirement) for key, m in res.items()}
-    worst = min(slack, key=lambda key: slack[key])
-    return Check(params=params, margins=res, passes=all(s >= 0 for s in slack.values()), worst=worst,
-                 coupled=bool(coupled))
+        coupled = True
+    else:
+        keys = _loops(planes, axes) if (coupled and servo is not None) else [(p, a) for p in planes for a in axes]
+        res = {(plane, a): mg.loop_margins(axis_loop(params, plane, a, servo, delay, coupled), omega=omega, full=full)
+               for plane, a in keys}
+    sim = simultaneous(params, servo, delay, pivot) if with_simultaneous else None
+    return _verdict(params, res, sim, requirement, coupled)
 
 
 @dataclass(frozen=True)
@@ -215,7 +248,8 @@ def _isolated(dt, servo, delay, requirement, r, p, M, q_min, q_max, planes, omeg
         qq = list(q)
         qq[i] = qi
         params = mpc.MPCParams(dt=dt, q=tuple(qq), r=r, p=p, M=M)
-        c = check(params, servo, delay, requirement, planes, axes=(i,), omega=omega, coupled=False)
+        c = check(params, servo, delay, requirement, planes, axes=(i,), omega=omega, coupled=False,
+                  with_simultaneous=False)
         history.append((i, qi, c.passes))
         return c
 
@@ -297,14 +331,8 @@ def tune(dt, servo=None, delay=True, requirement=Requirement(), r=(1.0, 1.0, 1.0
     isolated = mpc.MPCParams(dt=dt, q=tuple(q), r=r, p=p, M=M)
     coupled = bool(coupled and servo is not None)
     if coupled:
-        def ok(qq):
-            c = check(mpc.MPCParams(dt=dt, q=tuple(qq), r=r, p=p, M=M), servo, delay, requirement, planes,
-                      omega=omega, coupled=True, pivot=pivot)
-            history.append((None, tuple(qq), c.passes))
-            return c
-
-        q = _coupled_ascent(ok, _coupled_start(ok, q, isolated), q_max, sweeps, limiting)
-        q = [_round_down(x) for x in q]
+        q = _coupled_refinement(isolated, servo, delay, requirement, planes, omega, pivot, q_max, sweeps, limiting,
+                                history)
     params = mpc.MPCParams(dt=dt, q=tuple(q), r=r, p=p, M=M)
     final = check(params, servo, delay, requirement, planes, omega=omega, coupled=coupled, pivot=pivot)
     if not final.passes:
@@ -312,6 +340,18 @@ def tune(dt, servo=None, delay=True, requirement=Requirement(), r=(1.0, 1.0, 1.0
     return Tuning(params=params, k_axis=np.array(mpc.gains(params).k_axis), check=final,
                   requirement=requirement, delay=int(delay), limiting=limiting, isolated=isolated,
                   history=history)
+
+
+def _coupled_refinement(isolated, servo, delay, requirement, planes, omega, pivot, q_max, sweeps, limiting, history):
+    """The coupled search of :func:`tune` from the isolated-axis weights: rounded-down ``q`` (list)."""
+    def ok(qq):
+        c = check(dataclasses.replace(isolated, q=tuple(qq)), servo, delay, requirement, planes, omega=omega,
+                  coupled=True, pivot=pivot)
+        history.append((None, tuple(qq), c.passes))
+        return c
+
+    q = _coupled_ascent(ok, _coupled_start(ok, list(isolated.q), isolated), q_max, sweeps, limiting)
+    return [_round_down(x) for x in q]
 
 
 def _coupled_start(ok, q, isolated):
