@@ -101,3 +101,102 @@ def test_modes_near_ten_hertz():
 def test_bad_q0(fmu):
     with pytest.raises(ValueError, match="7 finite"):
         sv.linearise_fmu(fmu, np.zeros(6))
+
+
+# ---------------------------------------------------------------------------------------------- elastic joints
+# A stand-in for an elastic-joint arm (as LWR4plusElastic will be), per joint: link m qdd = k_j (theta - q) +
+# d_j (thetad - qd) - G sin q; motor b thetadd = k_c (q_ref - theta) - d_c thetad + G sin theta - tau_J (gravity
+# compensation from the motor position). Rest at q0: theta0 = q0 + G sin q0 / k_j,
+# q_ref0 = theta0 + G (sin q0 - sin theta0) / k_c.
+M_L = np.array([3.0, 2.5, 2.0, 1.5, 1.0, 0.5, 0.2])
+B_M = np.array([0.3, 0.3, 0.2, 0.2, 0.1, 0.05, 0.05])
+K_J, D_J, K_C, D_C = 3000.0, 5.0, 800.0, 20.0
+G = np.array([0.0, 40.0, 5.0, 20.0, 2.0, 1.0, 0.1])
+FMU_ORDER = ([f"thetad[{i}]" for i in range(1, 8)] + [f"q[{i}]" for i in range(1, 8)]
+             + [f"theta[{i}]" for i in range(1, 8)] + [f"qd[{i}]" for i in range(1, 8)])
+
+
+def _elastic_fmu_derivatives(x_fmu, u):
+    """Derivatives in FMU_ORDER (a shuffled state vector, as an FMU may order it)."""
+    v = dict(zip(FMU_ORDER, x_fmu))
+    get = lambda b: np.array([v[f"{b}[{i}]"] for i in range(1, 8)])  # noqa: E731
+    q, qd, th, thd = get("q"), get("qd"), get("theta"), get("thetad")
+    tau_j = K_J * (th - q) + D_J * (thd - qd)
+    qdd = (tau_j - G * np.sin(q)) / M_L
+    thdd = (K_C * (u[:7] - th) - D_C * thd + G * np.sin(th) - tau_j) / B_M
+    d = {**{f"q[{i}]": qd[i - 1] for i in range(1, 8)}, **{f"qd[{i}]": qdd[i - 1] for i in range(1, 8)},
+         **{f"theta[{i}]": thd[i - 1] for i in range(1, 8)}, **{f"thetad[{i}]": thdd[i - 1] for i in range(1, 8)}}
+    return np.array([d[n] for n in FMU_ORDER])
+
+
+def test_state_order_by_name():
+    names, pos = sv.arm_state_order(FMU_ORDER + ["extra"])
+    assert names[:7] == [f"q[{i}]" for i in range(1, 8)] and names[21:28] == [f"thetad[{i}]" for i in range(1, 8)]
+    assert names[-1] == "extra" and [(FMU_ORDER + ["extra"])[p] for p in pos] == names
+    rigid, _ = sv.arm_state_order([f"qd[{i}]" for i in range(1, 8)] + [f"q[{i}]" for i in range(1, 8)])
+    assert rigid == [f"q[{i}]" for i in range(1, 8)] + [f"qd[{i}]" for i in range(1, 8)]
+    with pytest.raises(ValueError, match="link-side"):
+        sv.arm_state_order(FMU_ORDER[:21])
+    with pytest.raises(ValueError, match="both theta"):
+        sv.arm_state_order([n for n in FMU_ORDER if not n.startswith("thetad")])
+
+
+def test_elastic_rest_point_and_modes_match_closed_forms():
+    names, pos = sv.arm_state_order(FMU_ORDER)
+    x_fmu = np.zeros(28)
+
+    def f(x, u):  # what linearise_fmu builds around the FMU
+        x_fmu[pos] = x
+        return _elastic_fmu_derivatives(x_fmu, u)[pos]
+
+    x0, u0 = sv.rest_point(f, Q0, names)
+    th0 = Q0 + G * np.sin(Q0) / K_J
+    assert x0[21 - 7:21] == pytest.approx(th0, abs=1e-12)  # theta after q, qd
+    assert x0[7:14] == pytest.approx(np.zeros(7), abs=1e-12) and x0[21:] == pytest.approx(np.zeros(7), abs=1e-12)
+    assert u0[:7] == pytest.approx(th0 + G * (np.sin(Q0) - np.sin(th0)) / K_C, abs=1e-10)
+    A, B = sv._central_differences(f, x0, u0, 1e-6)
+    joint = sv.JointModel(A=A, B=B, q0=Q0, source="stand-in", state_names=tuple(names), x0=x0, q_ref0=u0[:7])
+    want = []
+    for i in range(7):  # 2-mass joint linearised at rest
+        Mi = np.diag([M_L[i], B_M[i]])
+        Ki = np.array([[K_J + G[i] * np.cos(Q0[i]), -K_J], [-K_J, K_J + K_C - G[i] * np.cos(th0[i])]])
+        Di = np.array([[D_J, -D_J], [-D_J, D_J + D_C]])
+        Ai = np.block([[np.zeros((2, 2)), np.eye(2)], [-np.linalg.solve(Mi, Ki), -np.linalg.solve(Mi, Di)]])
+        want += list(np.linalg.eigvals(Ai))
+    got = np.sort_complex(np.linalg.eigvals(joint.A))
+    assert got == pytest.approx(np.sort_complex(np.array(want)), rel=1e-6)
+    assert joint.n_states == 28 and len(joint.modes()) == 14  # link and motor mode of each joint
+
+
+def test_servo_model_takes_motor_side_states(robot):
+    names, pos = sv.arm_state_order(FMU_ORDER)
+    x_fmu = np.zeros(28)
+
+    def f(x, u):
+        x_fmu[pos] = x
+        return _elastic_fmu_derivatives(x_fmu, u)[pos]
+
+    x0, u0 = sv.rest_point(f, Q0, names)
+    A, B = sv._central_differences(f, x0, u0, 1e-6)
+    arm = sv.servo_model(sv.JointModel(A=A, B=B, q0=Q0, source="stand-in", state_names=tuple(names)), robot)
+    d = arm.discrete_task(0.001)
+    assert d.nstates == 28 and d.ninputs == 10 and d.noutputs == 5
+    # the output reads the link side only: the tip does not move when only the motor side is displaced
+    C = np.asarray(arm.task().C)
+    assert np.abs(C[:, 7:]).max() == 0.0 and np.abs(C[:, :7]).max() > 0
+
+
+def test_arm_fmu_of_the_plant_profile():
+    import types
+
+    assert sv.arm_fmu_name(types.SimpleNamespace(source="s")) == "LWR4plus"
+    assert sv.arm_fmu_name(types.SimpleNamespace(source="s", plant={"profile": "lwr4plus"})) == "LWR4plusElastic"
+    assert sv.arm_fmu_name(types.SimpleNamespace(source="s", plant=types.SimpleNamespace(profile="ideal"))) == "LWR4plus"
+    with pytest.raises(ValueError, match="plant.profile"):
+        sv.arm_fmu_name(types.SimpleNamespace(source="s", plant={"profile": "rigid"}))
+
+
+def test_rigid_fmu_rest_point_is_q_ref_equal_q0(fmu):
+    j = sv.linearise_fmu(fmu, Q0)
+    assert j.state_names[:7] == tuple(f"q[{i}]" for i in range(1, 8)) and j.n_states == 14
+    assert j.q_ref0 == pytest.approx(Q0, abs=1e-9) and j.x0[7:] == pytest.approx(np.zeros(7), abs=1e-9)

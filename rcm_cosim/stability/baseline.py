@@ -81,12 +81,14 @@ def loop_matrix(joint, G, dt: float, delay: bool) -> np.ndarray:
     Returns
     -------
     numpy.ndarray
-        State ``[dq, dqd, q_ref(k-1)]`` without delay, ``[dq, dqd, q_ref(k-1), qd_ref(k-1)]`` with it.
+        State ``[dx, q_ref(k-1)]`` without delay, ``[dx, q_ref(k-1), qd_ref(k-1)]`` with it (``dx`` the arm's
+        states, :attr:`rcm_cosim.stability.servo.JointModel.state_names`).
     """
-    arm = control.ss(joint.A, joint.B, np.eye(14), np.zeros((14, 14))).sample(dt, method="zoh")
+    n = joint.A.shape[0]  # 14 for the rigid arm, more with motor-side states (q first)
+    arm = control.ss(joint.A, joint.B, np.eye(n), np.zeros((n, 14))).sample(dt, method="zoh")
     Ad, Bd = np.asarray(arm.A), np.asarray(arm.B)
     Bq, Bv = Bd[:, :7], Bd[:, 7:]
-    Cq = np.hstack([np.eye(7), np.zeros((7, 7))])
+    Cq = np.hstack([np.eye(7), np.zeros((7, n - 7))])
     KC = np.asarray(G) @ Cq  # qd_cmd(k) = -KC x(k)
     I7, Z7 = np.eye(7), np.zeros((7, 7))
     if not delay:  # u(k) = (q_ref(k-1) - T KC x, -KC x)

@@ -649,26 +649,26 @@ def _omega_on_circle(L, g, dt):
     return float(abs(np.angle(p[np.argmax(np.abs(p))])) / dt) if p.size else math.nan
 
 
-def simultaneous_margins(L, c_max=1e3, rel_tol=1e-7, scan=1.05):
+def simultaneous_margins(L, c_max=1e3, c_min=1e-2, rel_tol=1e-6, scan=(1.1, 1.25, 5.0)):
     """Gain and phase margins of a square discrete loop for the same change on every loop at once.
 
     The closed loop is ``c L`` (or ``exp(-j phi) L``) with unit negative feedback; the margin is the
-    change at which its largest pole modulus reaches 1, found by a scan (factor ``scan`` in ``c``,
-    1 deg in ``phi``) and bisection. This assumes, like any gain margin, that the unstable region is
-    entered at the first crossing found; the characteristic loci
-    (:func:`characteristic_loci_response`) show every crossing.
+    change at which its largest pole modulus reaches 1, found by a scan and bisection. Like any gain
+    margin this takes the first crossing the scan meets (an unstable window narrower than a scan step
+    would be missed); the characteristic loci (:func:`characteristic_loci_response`) show every
+    crossing.
 
     Parameters
     ----------
     L : control.StateSpace or control.TransferFunction
         Discrete square loop transfer (negative feedback convention), e.g.
         :attr:`rcm_cosim.stability.models.FullLoop.loop`.
-    c_max : float
-        Search range of the gain factor, ``[1/c_max, c_max]`` (-).
+    c_max, c_min : float
+        Search range of the gain factor, ``[c_min, c_max]`` (-).
     rel_tol : float
         Relative tolerance of the factors, absolute (rad) of the phase.
-    scan : float
-        Step factor of the scan (-).
+    scan : tuple of 3 float
+        Scan steps: factor up (-), factor down (-), phase (deg).
 
     Returns
     -------
@@ -681,11 +681,12 @@ def simultaneous_margins(L, c_max=1e3, rel_tol=1e-7, scan=1.05):
     if not stable:
         nan = math.nan
         return SimultaneousMargins(nan, nan, nan, nan, nan, nan, nan, False, rho1)
-    n = int(math.ceil(math.log(c_max) / math.log(scan)))
-    up = _first_unstable(lambda c: _rho(S, c), scan ** np.arange(1, n + 1), rel_tol)
-    down = _first_unstable(lambda x: _rho(S, 1.0 / x), scan ** np.arange(1, n + 1), rel_tol)
-    phi = _first_unstable(lambda f: _rho(S, np.exp(-1j * f)), np.radians(np.arange(1.0, 181.0)), rel_tol,
-                          log=False)
+    up_grid = np.append(scan[0] ** np.arange(1, math.ceil(math.log(c_max) / math.log(scan[0]))), c_max)
+    down_grid = np.append(scan[1] ** np.arange(1, math.ceil(-math.log(c_min) / math.log(scan[1]))), 1.0 / c_min)
+    up = _first_unstable(lambda c: _rho(S, c), up_grid, rel_tol)
+    down = _first_unstable(lambda x: _rho(S, 1.0 / x), down_grid, rel_tol)
+    phi = _first_unstable(lambda f: _rho(S, np.exp(-1j * f)), np.radians(np.append(np.arange(scan[2], 180.0, scan[2]),
+                                                                                   180.0)), rel_tol, log=False)
     inc = math.inf if up is None else float(up)
     dec = 0.0 if down is None else float(1.0 / down)
     gm = inc if (dec == 0.0 or abs(math.log(inc)) <= abs(math.log(dec))) else dec

@@ -590,7 +590,7 @@ TASK_AXES = (("xy", 0), ("xy", 1), ("xz", 1), ("xy", 2), ("xz", 2))
 """The five task axes ``X5 = (x, y, z, theta_xy, theta_xz)`` as (plane, plane axis)."""
 
 
-def full_loop(gains, delay=0, servo=None, name="full", pivot=None):
+def full_loop(gains, delay=0, servo=None, name="full", pivot=None, at_a_time=True):
     """All five task axes closed at once, coupled through the arm.
 
     Both planes use the same gains (one ``[controller.mpc]``); x is one axis (the block
@@ -611,6 +611,8 @@ def full_loop(gains, delay=0, servo=None, name="full", pivot=None):
         angle channels then act on ``theta - J p`` of the measured tool (``u_theta = -k (theta -
         J p)``), and the commanded angles are ``J Xc_tip + dtheta`` (rates alike). None: the
         paper's command (every axis integrated on its own).
+    at_a_time : bool
+        Also build the five loops broken one at a time (``FullLoop.at_a_time``; empty without).
 
     Returns
     -------
@@ -629,12 +631,12 @@ def full_loop(gains, delay=0, servo=None, name="full", pivot=None):
     opened = _join(blocks(True), sig("u_o"), sig("u"), f"{name}/open")
     loop = ct.ss(opened.A, opened.B, -opened.C, -opened.D, dt, inputs=sig("u_o"), outputs=sig("u"),
                  name=f"{name}/L")
-    at_a_time = []
-    for j in range(5):  # channel j broken, the other four loops closed
+    singles = []
+    for j in range(5 if at_a_time else 0):  # channel j broken, the other four loops closed
         o = _join(blocks(j), [f"u_o[{j}]"], [f"u[{j}]"], f"{name}/L{j}")
-        at_a_time.append(ct.ss(o.A, o.B, -o.C, -o.D, dt, inputs=[f"u_o[{j}]"], outputs=[f"u[{j}]"],
-                               name=f"{name}/L{j}"))
-    return FullLoop(closed=closed, loop=loop, at_a_time=tuple(at_a_time), k=k5)
+        singles.append(ct.ss(o.A, o.B, -o.C, -o.D, dt, inputs=[f"u_o[{j}]"], outputs=[f"u[{j}]"],
+                             name=f"{name}/L{j}"))
+    return FullLoop(closed=closed, loop=loop, at_a_time=tuple(singles), k=k5)
 
 
 def _sig5(base):

@@ -1,12 +1,19 @@
-"""The arm seen from the controller: joint servo dynamics from the LWR4plus FMU, mapped to the planes.
+"""The arm seen from the controller: joint servo dynamics from an arm FMU, mapped to the planes.
 
-Method (linearisation, not a fit). The LWR4plus FMU's Model Exchange interface exposes
-its 14 states ``(q, qd)`` and their derivatives. :func:`linearise_fmu` sets the states
-and the inputs ``q_ref``, ``qd_ref`` around a point of rest ``q = q_ref = q0``,
-``qd = qd_ref = 0``, ``f_tip = 0`` and differentiates ``fmi2GetDerivatives`` by central
-differences. That gives ``d/dt [dq; dqd] = A [dq; dqd] + B [dq_ref; dqd_ref]`` of the
-arm's dynamics, friction and joint servo ``tau = K (q_ref - q) + D (qd_ref - qd) + g(q)``
-as compiled into the FMU (the gravity terms cancel up to the FMU's own accuracy).
+Method (linearisation, not a fit). The arm FMU's Model Exchange interface exposes its
+continuous states and their derivatives. The states are found by name
+(:func:`arm_state_order`): the link side ``q[1..7]``, ``qd[1..7]`` (required), the motor side
+``theta[1..7]``, ``thetad[1..7]`` of an elastic-joint arm (``LWR4plusElastic``) when present, then
+any other state the FMU has. :func:`linearise_fmu` finds the point of rest with the link at
+``q = q0`` (:func:`rest_point`: every derivative zero, the other states and the position command
+``q_ref`` solved by Newton's method, ``qd_ref = 0``, ``f_tip = 0``; for the rigid LWR4plus that is
+``q_ref = q0``, ``qd = 0`` at once; with elastic joints the motor side sits at the spring deflection
+that carries gravity), then differentiates ``fmi2GetDerivatives`` by central differences. That gives
+``d/dt dx = A dx + B [dq_ref; dqd_ref]`` of the arm's dynamics, friction and joint controller
+as compiled into the FMU (for the rigid arm ``tau = K (q_ref - q) + D (qd_ref - qd) + g(q)``; the
+gravity terms cancel up to the FMU's own accuracy). Sensor noise is switched off for the
+linearisation (``noise_on = false`` if the FMU has it); what is sampled rather than continuous in
+the FMU (quantisation, noise, the FRI's latency) is not in its derivatives, so not in this model.
 
 Mapping to the planes. The measured plane states are functions of ``q`` through the
 forward kinematics: tip position ``(x, y, z)`` and the projection angles
@@ -36,7 +43,8 @@ An infinitely fast servo becomes ``x_m = xa``, the ideal arm of
 
 The tests check it against an independent joint model built from the parameter table and
 Pinocchio's mass matrix, ``M ddq = K (dq_ref - dq) + D (dqd_ref - dqd) - B dqd``
-(``tests/joint_oracle.py``).
+(``tests/joint_oracle.py``), and the rest point and state ordering against an elastic-joint model
+with closed-form rest and modes.
 """
 
 from __future__ import annotations
@@ -63,29 +71,55 @@ PLANE_TASK = {"xy": (0, 1, 3), "xz": (0, 2, 4)}
 """Indices of a plane's axes (x, y or z, angle) in the 5-vector ``X5``."""
 
 
+ARM_FMUS = {"ideal": "LWR4plus", "lwr4plus": "LWR4plusElastic"}
+"""Arm FMU of each plant profile (scenario field ``plant.profile``)."""
+
+LINK_STATES = ("q", "qd")
+MOTOR_STATES = ("theta", "thetad")
+"""Base names of the arm FMU's states: link side (required) and motor side (elastic joints)."""
+
+
+def _names(base):
+    return [f"{base}[{i}]" for i in range(1, NJ + 1)]
+
+
 @dataclass(frozen=True, eq=False)
 class JointModel:
-    """Continuous linear joint model ``d/dt [dq; dqd] = A [dq; dqd] + B [dq_ref; dqd_ref]``.
+    """Continuous linear arm model ``d/dt dx = A dx + B [dq_ref; dqd_ref]`` about a point of rest.
 
     Attributes
     ----------
-    A : numpy.ndarray, shape (14, 14)
-        State matrix (1/s, 1/s^2).
-    B : numpy.ndarray, shape (14, 14)
+    A : numpy.ndarray, shape (n, n)
+        State matrix (1/s, 1/s^2); states in the order of ``state_names``, ``q[1..7]`` first.
+    B : numpy.ndarray, shape (n, 14)
         Input matrix; columns 0-6 ``q_ref`` (rad), 7-13 ``qd_ref`` (rad/s).
     q0 : numpy.ndarray, shape (7,)
-        Linearisation point (rad).
+        Linearisation point of the link side (rad).
     source : str
-        Where the model comes from (FMU path or "parameter table").
+        Where the model comes from (FMU file name or "parameter table").
+    state_names : tuple of str
+        The FMU state of each row (default: the rigid arm's ``q[1..7], qd[1..7]``).
+    x0 : numpy.ndarray or None
+        The point of rest, every state (SI units); None if not recorded.
+    q_ref0 : numpy.ndarray or None
+        The position command that holds it (rad).
     """
 
     A: np.ndarray
     B: np.ndarray
     q0: np.ndarray
     source: str
+    state_names: tuple = tuple(_names("q") + _names("qd"))
+    x0: np.ndarray | None = None
+    q_ref0: np.ndarray | None = None
+
+    @property
+    def n_states(self):
+        """Number of states (14 for the rigid arm, 28 with motor-side states)."""
+        return self.A.shape[0]
 
     def modes(self):
-        """Natural frequencies (Hz) and damping ratios (-) of the joint model's poles.
+        """Natural frequencies (Hz) and damping ratios (-) of the model's poles.
 
         Returns
         -------
@@ -102,38 +136,69 @@ class JointModel:
         return sorted(out)
 
 
-def _state_order(info, fmu_path) -> list[int]:
-    """Positions of ``q[1..7], qd[1..7]`` in the FMU's state vector; ValueError if the FMU does not fit."""
+def arm_state_order(state_names, where="arm FMU"):
+    """The arm FMU's states in model order: ``q``, ``qd``, then ``theta``, ``thetad`` if present, then the rest.
+
+    Parameters
+    ----------
+    state_names : sequence of str
+        The FMU's continuous states, in its own order.
+    where : str
+        Names the FMU in errors.
+
+    Returns
+    -------
+    names : list of str
+        States in model order.
+    positions : list of int
+        Index of each in ``state_names``.
+
+    Raises
+    ------
+    ValueError
+        If ``q[1..7]`` or ``qd[1..7]`` is missing, or only one of ``theta``, ``thetad`` is there.
+    """
+    names = list(state_names)
+    want = _names("q") + _names("qd")
+    missing = [n for n in want if n not in names]
+    if missing:
+        raise ValueError(f"{where}: the states are {names}; missing the link-side state(s) {', '.join(missing)}")
+    motor = [_names(b) for b in MOTOR_STATES]
+    present = [all(n in names for n in m) for m in motor]
+    if any(present) and not all(present):
+        raise ValueError(f"{where}: motor-side states need both theta[1..7] and thetad[1..7], got {names}")
+    if all(present):
+        want += motor[0] + motor[1]
+    order = want + [n for n in names if n not in want]
+    return order, [names.index(n) for n in order]
+
+
+def _check_inputs(info, fmu_path):
+    """ValueError if the FMU has no Model Exchange interface or lacks the position/velocity command inputs."""
     if info.me_identifier is None:
         raise ValueError(f"{fmu_path}: the FMU has no Model Exchange interface")
     missing = [f"{b}[{i}]" for b in ("q_ref", "qd_ref") for i in range(1, NJ + 1)
                if f"{b}[{i}]" not in info.variables]
     if missing:
-        raise ValueError(f"LWR4plus FMU has no input(s) {', '.join(missing)}")
-    q_names = [f"q[{i}]" for i in range(1, NJ + 1)]
-    qd_names = [f"qd[{i}]" for i in range(1, NJ + 1)]
-    s_names = list(info.states)
-    if sorted(s_names) != sorted(q_names + qd_names):
-        raise ValueError(f"LWR4plus FMU states are {s_names}, expected q[1..7] and qd[1..7]")
-    return [s_names.index(n) for n in q_names + qd_names]
+        raise ValueError(f"{Path(fmu_path).name} has no input(s) {', '.join(missing)}")
 
 
-def _servo_derivatives(model, order, fmu_path):
-    """``f(x, u)``: the FMU's state derivatives in ``q, qd`` order for states ``x`` and inputs
-    ``u = [q_ref, qd_ref]`` (rad, rad/s), with no tip force."""
+def _servo_derivatives(model, positions, fmu_path):
+    """``f(x, u)``: the FMU's state derivatives in model order (:func:`arm_state_order`) for states ``x``
+    and inputs ``u = [q_ref, qd_ref]`` (rad, rad/s), with no tip force (nor wall force)."""
     names = [f"{b}[{i}]" for b in ("q_ref", "qd_ref") for i in range(1, NJ + 1)]
-    forces = [f"f_tip[{i}]" for i in range(1, 4) if f"f_tip[{i}]" in model.info.variables]
+    forces = [f"{b}[{i}]" for b in ("f_tip", "f_wall") for i in range(1, 4) if f"{b}[{i}]" in model.info.variables]
     if forces:
         model.set({n: 0.0 for n in forces}, 0.0)
     w = model.writer(names)
     pos = [names.index(n) for n in w.names]
-    x_fmu = np.zeros(2 * NJ)
+    x_fmu = np.zeros(len(positions))
 
     def f(x, u):
         w.values[:] = np.asarray(u)[pos]
         w.write(0.0)
-        x_fmu[order] = x  # x in q, qd order -> FMU state order
-        out = model.derivatives(0.0, x_fmu)[order]
+        x_fmu[positions] = x  # model order -> FMU state order
+        out = model.derivatives(0.0, x_fmu)[positions]
         if not np.isfinite(out).all():
             raise ValueError(f"{fmu_path}: the state derivatives are not finite at q = {x[:NJ].tolist()}")
         return out
@@ -155,59 +220,129 @@ def _central_differences(f, x0, u0, eps):
     return A, B
 
 
-def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6):
-    """Linearise the LWR4plus FMU's Model Exchange derivatives at rest at ``q0``.
+def rest_point(f, q0, state_names, tol=1e-8, eps=1e-6, max_iter=30):
+    """The point of rest of an arm model with its link side at ``q0``.
 
-    The FMU runs through the engine's FMI layer (:class:`rcm_cosim.cosim.fmi.MEModel`): states and
-    inputs are set in continuous-time mode at t = 0 s and the derivatives read back.
+    Unknowns: every state but ``q`` and the position command ``q_ref`` (``qd_ref = 0``); equations:
+    every derivative zero (as many as unknowns). Start: motor positions ``theta = q0``, velocities and
+    other states 0, ``q_ref = q0``; Newton's method with a central-difference Jacobian.
 
     Parameters
     ----------
-    fmu_path : str or path-like
-        LWR4plus.fmu (``rcm_cosim.plants.build.fmu_path("LWR4plus")``).
+    f : callable
+        ``f(x, u)`` -> state derivatives (model order, ``q`` first), ``u = [q_ref, qd_ref]``.
     q0 : array_like, shape (7,)
-        Joint angles of the point of rest (rad); ``q = q_ref = q0``, ``qd = qd_ref = 0``.
-    parameters : dict or None
-        FMU parameter values by variable name (e.g. a scenario's ``rcm_cosim.scenario.lwr_parameters``).
+        Link positions (rad).
+    state_names : sequence of str
+        Model-order state names (:func:`arm_state_order`).
+    tol : float
+        Largest derivative accepted at rest (SI units).
     eps : float
-        Central-difference step on states and inputs (rad, rad/s).
+        Difference step (SI units).
+    max_iter : int
 
     Returns
     -------
-    JointModel
-        States ordered ``q[1..7], qd[1..7]``.
+    x0 : numpy.ndarray
+        Every state at rest.
+    u0 : numpy.ndarray, shape (14,)
+        ``[q_ref, qd_ref]`` that holds it.
 
     Raises
     ------
     ValueError
-        If the FMU lacks the expected variables, a parameter is unknown, or an FMI call
-        fails (the message names the call).
+        If Newton's method does not bring the derivatives below ``tol``.
+    """
+    q0 = np.asarray(q0, dtype=float)
+    n = len(state_names)
+    x = np.zeros(n)
+    x[:NJ] = q0
+    theta = [list(state_names).index(nm) for nm in _names("theta") if nm in state_names]
+    if theta:
+        x[theta] = q0
+    z = np.concatenate([x[NJ:], q0])  # unknowns: states after q, then q_ref
+
+    def residual(z):
+        return f(np.concatenate([q0, z[:n - NJ]]), np.concatenate([z[n - NJ:], np.zeros(NJ)]))
+
+    r = residual(z)
+    for _ in range(max_iter):
+        if np.abs(r).max() <= tol:
+            break
+        J = np.column_stack([(residual(z + eps * e) - residual(z - eps * e)) / (2 * eps) for e in np.eye(len(z))])
+        z = z - np.linalg.lstsq(J, r, rcond=None)[0]
+        r = residual(z)
+    if np.abs(r).max() > tol:
+        raise ValueError(f"no point of rest at q0 = {fmt(q0)} rad: derivatives {fmt(r)} after {max_iter} Newton "
+                         "steps; check the gravity compensation")
+    return np.concatenate([q0, z[:n - NJ]]), np.concatenate([z[n - NJ:], np.zeros(NJ)])
+
+
+def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6):
+    """Linearise an arm FMU's Model Exchange derivatives at rest with the link side at ``q0``.
+
+    The FMU runs through the engine's FMI layer (:class:`rcm_cosim.cosim.fmi.MEModel`): states and
+    inputs are set in continuous-time mode at t = 0 s and the derivatives read back. Works for any
+    arm FMU whose states include ``q[1..7]``, ``qd[1..7]`` (:func:`arm_state_order`): LWR4plus, and
+    LWR4plusElastic with its motor side.
+
+    Parameters
+    ----------
+    fmu_path : str or path-like
+        The arm FMU (``rcm_cosim.plants.build.fmu_path("LWR4plus")``, or the elastic one).
+    q0 : array_like, shape (7,)
+        Link positions of the point of rest (rad); the other states and ``q_ref`` are solved
+        (:func:`rest_point`), ``qd_ref = 0``.
+    parameters : dict or None
+        FMU parameter values by variable name (e.g. a scenario's ``rcm_cosim.scenario.lwr_parameters``);
+        ``noise_on`` is forced false (the model is the noise-free dynamics).
+    eps : float
+        Central-difference step on states and inputs (SI units).
+
+    Returns
+    -------
+    JointModel
+        States in model order (``q[1..7], qd[1..7]``, then the motor side if any).
+
+    Raises
+    ------
+    ValueError
+        If the FMU lacks the expected variables, a parameter is unknown, there is no point of rest,
+        or an FMI call fails (the message names the call).
     """
     q0 = np.asarray(q0, dtype=float)
     if q0.shape != (NJ,) or not np.isfinite(q0).all():
         raise ValueError(f"q0 must be 7 finite joint angles (rad), got {fmt(q0)}")
+    name = Path(fmu_path).name  # the file name, not this machine's folder: the source goes into committed reports
     try:
         info = describe(fmu_path)
-        order = _state_order(info, fmu_path)
-        params = dict(parameters or {})
-        for name in params:
-            v = info.variables.get(name)
-            if v is None or v.causality != "parameter":
-                raise ValueError(f"{fmu_path}: {name!r} is not a parameter of the LWR4plus FMU")
+        _check_inputs(info, fmu_path)
+        states, positions = arm_state_order(info.states, name)
+        params = _linearisation_parameters(info, parameters, fmu_path)
         with MEModel(fmu_path, "linearise") as model:
             model.initialize(params, t0=0.0)
-            f = _servo_derivatives(model, order, fmu_path)
-            x0 = u0 = np.concatenate([q0, np.zeros(NJ)])
+            f = _servo_derivatives(model, positions, fmu_path)
+            try:
+                x0, u0 = rest_point(f, q0, states, eps=eps)
+            except ValueError as exc:
+                raise ValueError(f"{name}: {exc}") from exc
             A, B = _central_differences(f, x0, u0, eps)
-            rest = f(x0, u0)
     except CosimError as exc:
         raise ValueError(f"{fmu_path}: {exc}") from exc
-    if np.abs(rest).max() > 1e-6:
-        raise ValueError(f"{fmu_path}: q0 is not a point of rest of the servo (derivatives "
-                         f"{np.round(rest, 9).tolist()}); check gravity compensation")
-    # the file name, not this machine's folder: the source goes into committed reports
-    return JointModel(A=A, B=B, q0=q0.copy(),
-                      source=f"FMU Model Exchange linearisation: {Path(fmu_path).name}")
+    return JointModel(A=A, B=B, q0=q0.copy(), source=f"FMU Model Exchange linearisation: {name}",
+                      state_names=tuple(states), x0=x0, q_ref0=u0[:NJ].copy())
+
+
+def _linearisation_parameters(info, parameters, fmu_path):
+    """The caller's parameters, checked against the FMU, with the sensor noise off if it has any."""
+    params = dict(parameters or {})
+    for key in params:
+        v = info.variables.get(key)
+        if v is None or v.causality != "parameter":
+            raise ValueError(f"{fmu_path}: {key!r} is not a parameter of the {Path(fmu_path).stem} FMU")
+    if "noise_on" in info.variables:
+        params["noise_on"] = False
+    return params
 
 
 def task_jacobian(robot, q0):
@@ -260,7 +395,7 @@ class ServoModel:
         A, B = self.joint.A, self.joint.B
         P = self.J5_pinv
         Bt = np.hstack([B[:, :NJ] @ P, B[:, NJ:] @ P])
-        C = np.hstack([self.J5, np.zeros((5, NJ))])
+        C = np.hstack([self.J5, np.zeros((5, A.shape[0] - NJ))])
         return ct.ss(A, Bt, C, np.zeros((5, 10)), inputs=[f"r[{j}]" for j in range(5)]
                      + [f"rv[{j}]" for j in range(5)], outputs=[f"y[{j}]" for j in range(5)], name="arm")
 
@@ -285,7 +420,7 @@ class ServoModel:
         A, B = self.joint.A, self.joint.B
         P = self.J5_pinv[:, idx]
         Bt = np.hstack([B[:, :NJ] @ P, B[:, NJ:] @ P])
-        C = np.hstack([self.J5[idx], np.zeros((len(idx), NJ))])
+        C = np.hstack([self.J5[idx], np.zeros((len(idx), A.shape[0] - NJ))])
         return ct.ss(A, Bt, C, np.zeros((len(idx), 2 * len(idx))),
                      inputs=[f"xa[{a}]" for a in axes] + [f"v[{a}]" for a in axes],
                      outputs=[f"x_m[{a}]" for a in axes], name=f"arm_{plane}")
@@ -391,14 +526,24 @@ def start_configuration(scenario):
     return np.asarray(closedloop.start_configuration(scenario, rb.load(scenario.tool_length)), dtype=float)
 
 
+def arm_fmu_name(scenario):
+    """Name of the scenario's arm FMU: :data:`ARM_FMUS` of its ``plant.profile`` (``ideal`` without one)."""
+    plant = getattr(scenario, "plant", None)
+    profile = plant.get("profile", "ideal") if isinstance(plant, dict) else getattr(plant, "profile", "ideal")
+    if profile not in ARM_FMUS:
+        raise ValueError(f"{scenario.source}: plant.profile must be one of {', '.join(ARM_FMUS)}, got {profile!r}")
+    return ARM_FMUS[profile]
+
+
 def from_scenario(scenario, fmu_path=None, q0=None):
-    """Servo model of a scenario's arm at its start configuration, from the LWR4plus FMU.
+    """Servo model of a scenario's arm at its start configuration, from its arm FMU.
 
     Parameters
     ----------
     scenario : rcm_cosim.scenario.Scenario
     fmu_path : path-like or None
-        Default: ``rcm_cosim.plants.build.ensure_fmus()["LWR4plus"]``.
+        Default: the built FMU of the scenario's plant profile (:func:`arm_fmu_name`: LWR4plus, or
+        LWR4plusElastic for ``plant.profile = "lwr4plus"``).
     q0 : array_like or None
         Linearisation point; default :func:`start_configuration`.
 
@@ -407,7 +552,7 @@ def from_scenario(scenario, fmu_path=None, q0=None):
     ServoModel
     """
     if fmu_path is None:
-        fmu_path = ensure_fmus()["LWR4plus"]
+        fmu_path = ensure_fmus()[arm_fmu_name(scenario)]
     q0 = start_configuration(scenario) if q0 is None else np.asarray(q0, dtype=float)
     params = lwr_parameters(scenario)  # as closedloop.build_system
     joint = linearise_fmu(fmu_path, q0, params)

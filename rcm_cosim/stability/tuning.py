@@ -153,7 +153,8 @@ def simultaneous(params, servo=None, delay=True, pivot=None):
     rcm_cosim.stability.margins.SimultaneousMargins
     """
     st = None if servo is None else servo.discrete_task(params.dt)
-    return mg.simultaneous_margins(models.full_loop(mpc.gains(params), int(delay), st, pivot=pivot).loop)
+    return mg.simultaneous_margins(models.full_loop(mpc.gains(params), int(delay), st, pivot=pivot,
+                                                    at_a_time=False).loop)
 
 
 def check(params, servo=None, delay=True, requirement=Requirement(), planes=PLANES, axes=(0, 1, 2),
