@@ -128,7 +128,7 @@ def test_simultaneous_margins_of_decoupled_loops_are_the_worst_loop():
     assert s.gain_increase == pytest.approx(2 / 0.6, rel=1e-6)  # L(-1) = -k/2 on the faster loop
     assert s.omega_gain == pytest.approx(math.pi, rel=1e-6)
     # uniform phase lag: the faster loop's crossover, PM = 90 deg - asin(k/2)
-    assert s.phase_margin_deg == pytest.approx(90 - math.degrees(math.asin(0.3)), abs=1e-5)
+    assert s.phase_margin_deg == pytest.approx(90 - math.degrees(math.asin(0.3)), abs=1e-4)  # rel_tol 1e-6 rad
 
 
 def test_simultaneous_gain_margin_is_below_the_loop_at_a_time_ones_when_loops_are_coupled():
