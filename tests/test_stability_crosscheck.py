@@ -36,3 +36,69 @@ def test_critical_scale_bisects_the_spectral_radius():
     assert cc._critical_scale(lambda c: c / 3.0, np.ones(3)) == pytest.approx(3.0, rel=1e-6)
     with pytest.raises(ValueError, match="already unstable"):
         cc._critical_scale(lambda c: 2.0, np.ones(3))
+
+
+class _Rec:
+    """A recording stand-in: time and the tip signals the criterion reads."""
+
+    def __init__(self, t, err):
+        self.time = t
+        self._v = {f"ref.p_des[{i}]": np.zeros_like(t) for i in range(1, 4)}
+        self._v.update({f"lwr.p_tip[{i}]": -err[i - 1] for i in range(1, 4)})
+
+    def __getitem__(self, name):
+        return self._v[name]
+
+
+def _run(sigma, t_end=7.0, dt=1e-3, f_d=0.25):
+    import types
+
+    t = np.arange(0.0, t_end, dt)
+    slow = 1e-3 * np.sin(2 * np.pi * f_d * t) + 2e-4  # the disturbance's own response, offset
+    mode = 1e-6 * np.exp(sigma * t) * np.sin(2 * np.pi * 10.3 * t)  # the critical mode
+    return types.SimpleNamespace(recording=_Rec(t, [slow + mode, 0.5 * slow, mode]))
+
+
+@pytest.mark.parametrize("sigma, diverged", [(-1.3, False), (-0.26, False), (0.0, False), (0.26, True), (1.2, True)])
+def test_divergence_criterion_sees_the_growth_of_the_mode_under_the_disturbance(sigma, diverged):
+    div, slope, growth, note = cc.divergence(_run(sigma), 0.25, settle=1.0)
+    assert div is diverged, note
+    assert slope == pytest.approx(sigma, rel=0.3, abs=0.01)  # the fit of the slow part absorbs a little of the mode
+
+
+def test_cosim_bracket_bisects_to_the_threshold_with_both_ends_simulated():
+    calls = []
+
+    def diverges(c):
+        calls.append(c)
+        return c >= 2.3
+
+    for guess in (2.0, 2.3, 3.5):  # a guess below, at and above the threshold
+        calls.clear()
+        lo, hi = cc._cosim_bracket(diverges, guess, 0.02)
+        assert lo < 2.3 <= hi and hi / lo <= 1.02
+        assert lo in calls and hi in calls
+
+
+def test_scaled_weights_scale_every_static_gain():
+    from rcm_cosim.laws import mpc
+    from rcm_cosim.stability import models
+
+    s = sc.load("experiment-two-sine")
+    k0 = mpc.gains(models.mpc_params(s)).k_axis
+    k = mpc.gains(models.mpc_params(s, q=cc.scaled_weights(s, 2.1))).k_axis
+    assert k == pytest.approx(2.1 * np.asarray(k0), rel=1e-9)
+    with pytest.raises(ValueError, match="beyond"):
+        cc.scaled_weights(s, 1e3)
+
+
+@pytest.mark.slow
+def test_cosimulated_gain_boundary_matches_the_simultaneous_margin():
+    """A uniform gain increase on all loops: the coupled model's critical factor against the co-simulation's
+    (bisection; about 6-8 runs of 7 s at 1 ms)."""
+    b = cc.gain_boundary(sc.load("experiment-two-sine"))
+    assert b.predicted_db == pytest.approx(6.7, abs=0.05)
+    assert b.agrees, (b.predicted_factor, b.cosim_bracket, [(r.factor, r.diverged, r.note) for r in b.runs])
+    lo, hi = b.cosim_bracket
+    assert not next(r for r in b.runs if r.factor == lo).diverged
+    assert next(r for r in b.runs if r.factor == hi).diverged

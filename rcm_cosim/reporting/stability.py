@@ -334,7 +334,7 @@ def markdown(a) -> str:
     """analysis.md text from the analysis dict (:func:`analysis_dict`, or analysis.json read back)."""
     L = []
     for section in (_md_model, _md_arm, _md_variants, _md_axes, _md_explanation, _md_disturbance, _md_offsets,
-                    _md_mismatch, _md_path, _md_tuning, _md_fuzzy, _md_crosscheck, _md_boundary,
+                    _md_mismatch, _md_path, _md_tuning, _md_fuzzy, _md_crosscheck, _md_boundary, _md_gain_boundary,
                     _md_crosscheck_fuzzy, _md_figures):
         L += section(a)
     return "\n".join(L) + "\n"
@@ -547,7 +547,7 @@ def _md_crosscheck(a):
               f"{c['error_amplitude_m'] * 1e3:.4f} | {c['fit_residual_m'] * 1e3:.5f} |", ""]
     ce = a.get("crosscheck_extra")
     if ce:
-        L += ["Tuned weights at each sample time:\n",
+        L += ["Tuned weights at each sample time, at the breathing and cardiac frequencies and one above 3 Hz:\n",
               "| dt (ms) | q | frequency (Hz) | predicted (dB) | measured (dB) | difference (dB) |",
               "|---|---|---|---|---|---|"]
         for x in ce:
@@ -571,6 +571,29 @@ def _md_boundary(a):
                  f"{'stable' if p['coupled_stable'] else 'unstable'} (rho {p['coupled_spectral_radius']:.4f}) | "
                  f"{'stable' if p['isolated_stable'] else 'unstable'} | "
                  f"{'stable' if p['cosim_stable'] else 'unstable'} ({p['cosim']}) |")
+    L.append("")
+    return L
+
+
+def _md_gain_boundary(a):
+    gb = a.get("gain_boundary")
+    if not gb:
+        return []
+    lo, hi = gb["cosim_bracket"]
+    L = ["### Uniform gain change on all loops: predicted against co-simulated critical factor\n",
+         f"Weights q = {_f_list(gb['q_base'])} (k = {_f_list(gb['k_base'])} 1/s) at dt = {gb['dt'] * 1e3:g} ms, every "
+         "static gain times the same factor (weights from `mpc.ratio_for_gain`). Predicted by the coupled 5-axis "
+         f"model: {gb['predicted_factor']:.4g} ({_f(gb['predicted_db'], '{:.2f}')} dB, critical pole at "
+         f"{_f(gb['predicted_frequency_hz'], '{:.1f}')} Hz). Co-simulated by bisection: between {lo:.4g} (stable) and "
+         f"{hi:.4g} (diverging), {gb['cosim_factor']:.4g}; difference {100 * gb['difference']:+.1f} % "
+         f"({'within' if gb['agrees'] else 'OUTSIDE'} the {100 * gb['tolerance']:g} % asked for), "
+         f"{len(gb['runs'])} runs, {gb['elapsed_s']:.0f} s. Criterion: {gb['criterion']}.\n",
+         "| factor | model spectral radius | co-simulation | remainder growth | slope (1/s) | wall (s) |",
+         "|---|---|---|---|---|---|"]
+    for r in sorted(gb["runs"], key=lambda r: r["factor"]):
+        L.append(f"| {r['factor']:.4g} | {r['model_spectral_radius']:.5f} | "
+                 f"{'diverged' if r['diverged'] else 'stable'} ({r['note']}) | {_f(r['growth'])} | "
+                 f"{_f(r['growth_per_s'])} | {r['wall_s']:.1f} |")
     L.append("")
     return L
 

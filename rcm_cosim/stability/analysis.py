@@ -334,6 +334,7 @@ class Analysis:
     fuzzy: FuzzyView | None = field(default=None, metadata=OPTIONAL)
     crosscheck: CrossCheckRun | None = field(default=None, metadata=OPTIONAL)
     stability_boundary: cc.Boundary | None = field(default=None, metadata=OPTIONAL)
+    gain_boundary: cc.GainBoundary | None = field(default=None, metadata=OPTIONAL)
     crosscheck_extra: list | None = field(default=None, metadata=OPTIONAL)
     crosscheck_fuzzy: FuzzyCrossCheckRun | None = field(default=None, metadata=OPTIONAL)
     elapsed_s: float = math.nan
@@ -677,7 +678,7 @@ def path_check(scenario, params, delay, planes=models.PLANES, samples=5, fmu_pat
     samples : int
         Points from the start to the end of the path.
     fmu_path : path-like or None
-        The LWR4plus FMU; default the built one.
+        The arm FMU; default the built one of the scenario's plant profile.
 
     Returns
     -------
@@ -685,7 +686,7 @@ def path_check(scenario, params, delay, planes=models.PLANES, samples=5, fmu_pat
         Per point: time (s), stable, worst GM (dB) and PM (deg) and their loop.
     """
     if fmu_path is None:
-        fmu_path = ensure_fmus()["LWR4plus"]
+        fmu_path = ensure_fmus()[sv.arm_fmu_name(scenario)]
     robot = rb.load(scenario.tool_length)
     data = robot.new_data()
     ref = reference_of(scenario)
@@ -771,6 +772,8 @@ def _crosschecks(scenario, servo, default_stable, tuning_info, freqs, fuzzy, pro
     if boundary:
         step("stability boundary: co-simulation below and above the limit")
         out["stability_boundary"] = cc.stability_boundary(scenario, servo, tuning_info[str(dt0)].q, axis=kw["axis"])
+        step(f"uniform gain boundary: bisection in the co-simulation ({weights} weights)")
+        out["gain_boundary"] = cc.gain_boundary(run, servo=servo)
     if extra:
         out["crosscheck_extra"] = []
         for run_t, kx, t in _extra_cases(scenario, tuning_info, freqs, kw):
@@ -786,14 +789,15 @@ def _crosschecks(scenario, servo, default_stable, tuning_info, freqs, fuzzy, pro
 
 def _extra_cases(scenario, tuning_info, freqs, kw):
     """(scenario, cross-check arguments, DtTuning) of the tuned weights at each sample time, at the
-    breathing and the cardiac frequency."""
+    breathing and the cardiac frequency and at :data:`rcm_cosim.stability.crosscheck.HIGH_HZ` (above 3 Hz,
+    near the arm's modes)."""
     for dt_key, t in tuning_info.items():
         run_t = sc.replace(scenario, **{"controller.dt": float(dt_key), "controller.mpc.q": t.q,
                                         "controller.mpc.r": t.r})
-        for f in (freqs["breathing"], freqs["cardiac"]):
+        for f in (freqs["breathing"], freqs["cardiac"], cc.HIGH_HZ):
             kx = {**kw, "frequency_hz": f}
             if f > 0.5:
-                kx.update(settle=2.0, periods=6)
+                kx.update(settle=2.0, periods=max(6, int(round(2 * f))))
             yield run_t, kx, t
 
 
@@ -835,6 +839,26 @@ def _all_variants(scenario, plane, servo, freqs_hz, dts, tuned, req, step):
     return variants, loops_plot, tuning_info
 
 
+def _model_sections(scenario, plane, servo, default_name, tuning_info, freqs, fuzzy, fuzzy_periods, fuzzy_sweep,
+                    path_samples, step):
+    """The Analysis fields computed on the models: path check, offsets and mismatch, fuzzy view."""
+    dt0, delay = scenario.controller.dt, int(scenario.controller.delay)
+    extra = {}
+    if path_samples:
+        step(f"margins along the path ({path_samples} points)")
+        extra["path_check"] = PathCheck(default_name, path_check(scenario, models.mpc_params(scenario), delay,
+                                                                 planes=(plane,), samples=path_samples))
+    step("offsets and model mismatch")
+    extra["offsets"], extra["mismatch"] = _default_loop_results(scenario, servo, plane, default_name)
+    if fuzzy and scenario.controller.fuzzy:
+        step("fuzzy compensator: gain bounds")
+        tuned0 = mpc.gains(models.mpc_params(scenario, q=tuning_info[str(dt0)].q))
+        extra["fuzzy"] = fuzzy_analysis(scenario, mpc.gains(models.mpc_params(scenario)), plane, servo, delay,
+                                        list(freqs.values()), periods=fuzzy_periods, sweep=fuzzy_sweep,
+                                        tuned_gains=tuned0, step=step)
+    return extra
+
+
 def stage_count(scenario, servo=None, crosscheck=True, fuzzy=True, fuzzy_sweep=True, dts=DTS, path_samples=5,
                 crosscheck_extra=False, boundary=False, **_):
     """How many stages :func:`analyse` reports with the same arguments (the others do not change it).
@@ -851,7 +875,7 @@ def stage_count(scenario, servo=None, crosscheck=True, fuzzy=True, fuzzy_sweep=T
     n_freqs = len(dist.frequencies(scenario.disturbance.frequency))
     n += with_fuzzy * (1 + (2 * n_freqs if fuzzy_sweep else 0))
     if crosscheck:
-        n += 1 + bool(boundary) + (2 * n_dts if crosscheck_extra else 0) + with_fuzzy
+        n += 1 + 2 * bool(boundary) + (3 * n_dts if crosscheck_extra else 0) + with_fuzzy
     return n
 
 
@@ -885,10 +909,12 @@ def analyse(scenario, plane="xy", servo=None, crosscheck=True, fuzzy=True, fuzzy
         Points of the along-the-path check (0: skip).
     crosscheck_extra : bool
         Also cross-check the tuned weights at every sample time analysed, at the breathing
-        and the cardiac frequency (about 20 s per point at 1 ms, 3 s at 10 ms).
+        and the cardiac frequency and at 5 Hz (about 20 s per point at 1 ms, 3 s at 10 ms).
     boundary : bool
-        Co-simulate just below and above the coupled model's stability limit
-        (:func:`rcm_cosim.stability.crosscheck.stability_boundary`, about 15 s).
+        Co-simulate just below and above the coupled model's stability limit of the weights
+        (:func:`rcm_cosim.stability.crosscheck.stability_boundary`, about 15 s), and find the critical
+        factor of a uniform gain change in the co-simulation by bisection against the model's
+        (:func:`rcm_cosim.stability.crosscheck.gain_boundary`, 6-8 runs of 7 s, about 1 min at 1 ms).
     on_progress : callable or None
         ``on_progress(label, done, total)`` at the start of every stage (:func:`stage_count` of them;
         :data:`rcm_cosim.app.progress.ProgressFn`).
@@ -902,27 +928,16 @@ def analyse(scenario, plane="xy", servo=None, crosscheck=True, fuzzy=True, fuzzy
     step = Steps(on_progress, stage_count(scenario, servo, crosscheck, fuzzy, fuzzy_sweep, dts, path_samples,
                                           crosscheck_extra, boundary))
     if servo is None:
-        step("arm linearisation (LWR4plus FMU)")
+        step(f"arm linearisation ({sv.arm_fmu_name(scenario)} FMU)")
         servo = sv.from_scenario(scenario)
     freqs = dist.frequencies(scenario.disturbance.frequency)
-    dt0, delay = scenario.controller.dt, int(scenario.controller.delay)
+    dt0 = scenario.controller.dt
     req = mg.Requirement()
     variants, loops_plot, tuning_info = _all_variants(scenario, plane, servo, list(freqs.values()), dts, tuned, req,
                                                       step)
     default = next(v for v in variants if v.name.startswith("default"))
-    extra = {}
-    if path_samples:
-        step(f"margins along the path ({path_samples} points)")
-        extra["path_check"] = PathCheck(default.name, path_check(scenario, models.mpc_params(scenario), delay,
-                                                                 planes=(plane,), samples=path_samples))
-    step("offsets and model mismatch")
-    extra["offsets"], extra["mismatch"] = _default_loop_results(scenario, servo, plane, default.name)
-    if fuzzy and scenario.controller.fuzzy:
-        step("fuzzy compensator: gain bounds")
-        tuned0 = mpc.gains(models.mpc_params(scenario, q=tuning_info[str(dt0)].q))
-        extra["fuzzy"] = fuzzy_analysis(scenario, mpc.gains(models.mpc_params(scenario)), plane, servo, delay,
-                                        list(freqs.values()), periods=fuzzy_periods, sweep=fuzzy_sweep,
-                                        tuned_gains=tuned0, step=step)
+    extra = _model_sections(scenario, plane, servo, default.name, tuning_info, freqs, fuzzy, fuzzy_periods,
+                            fuzzy_sweep, path_samples, step)
     if crosscheck:
         kw = {"axis": "y" if plane == "xy" else "z", **(crosscheck_kw or {})}
         extra.update(_crosschecks(scenario, servo, default.stable, tuning_info, freqs, fuzzy, progress, kw,

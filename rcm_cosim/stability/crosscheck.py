@@ -1,36 +1,58 @@
-"""Predicted against co-simulated disturbance-to-error gain, for the loop without fuzzy
-(:func:`crosscheck`) and with it (:func:`crosscheck_fuzzy`); where the stability limit is, models
-against the co-simulation (:func:`stability_boundary`).
+"""Predicted against co-simulated: the disturbance-to-error gain of the loop without fuzzy
+(:func:`crosscheck`) and with it
+(:func:`crosscheck_fuzzy`); the critical factor of a uniform gain change on all loops, predicted by
+the coupled model against the co-simulated stability boundary (:func:`gain_boundary`); where the
+limit of the weights is (:func:`stability_boundary`).
 
-Prediction: the per-axis LTI model of :mod:`rcm_cosim.stability.models` with the
-scenario's gains and delay and the arm linearised from the LWR4plus FMU at the start
-configuration (:mod:`rcm_cosim.stability.servo`), read at the disturbance frequency.
+Prediction: the LTI models of :mod:`rcm_cosim.stability.models` with the scenario's gains and
+delay and the arm linearised from its arm FMU at the start configuration
+(:mod:`rcm_cosim.stability.servo`), read at the disturbance frequency.
 
 Measurement: :func:`rcm_cosim.app.closedloop.simulate` on the same scenario made into the
 cross-check case: controller ``mpc`` (no fuzzy), the paper's disturbance (a sinusoid
 ``A sin(2 pi f t)`` on one tip axis of the applied command), the tip held at the path's
 start (``trajectory.kind = "hold"``, so the error is the disturbance's alone), everything
-else (gains, sample time, delay, tool, RCM point, start configuration) unchanged. After
-the transient, a sinusoid at ``f`` (plus offset and drift) is fitted by least squares to
-the tip error ``p_des - p_tip`` on that axis; the gain is its amplitude over ``A``.
+else (gains, sample time, delay, tool, RCM point, start configuration, the plant profile with its
+noise, latency and mismatch) unchanged. After the transient, a sinusoid at ``f`` (plus offset and
+drift) is fitted by least squares to the tip error ``p_des - p_tip`` on that axis; the gain is its
+amplitude over ``A``.
+
+Co-simulated stability boundary (:func:`gain_boundary`). A uniform factor ``c`` on the loop gain of
+every axis is made in the controller itself: the weights ``q_i = r_i (q/r)(c k_i)``
+(:func:`rcm_cosim.laws.mpc.ratio_for_gain`) give the static gains ``c k_i`` (``K_x = diag(k)``, the
+MPC's whole feedback). The run is the cross-check case with the disturbance on all three tip axes,
+for ``settle + window`` seconds. Divergence criterion (:func:`divergence`): the tip error, less its
+fitted sinusoid at the disturbance frequency, offset and drift per axis, is cut into windows of
+``window_s``; the run diverges if it stops early (an IK, FMU or safety-stop error, or the FMU ends the
+run), or if the RMS of that remainder grows over the run (least-squares slope of its logarithm
+> 0) and its last window is more than ``growth`` times its first. Bisection in ``log c`` on the
+co-simulation until the bracket is narrower than ``bracket`` (relative); the bracket starts around
+the predicted factor and is widened until its ends are stable and diverging (both co-simulated).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from rcm_cosim import scenario as sc
 from rcm_cosim.app import closedloop
 from rcm_cosim.blocks.mpc_fuzzy import make_fuzzy_params
+from rcm_cosim.errors import RcmCosimError
 from rcm_cosim.laws import mpc
 from rcm_cosim.model import geometry
 from rcm_cosim.stability import disturbance as dist
 from rcm_cosim.stability import fuzzy as sf
+from rcm_cosim.stability import margins as mg
 from rcm_cosim.stability import models
 from rcm_cosim.stability import servo as sv
+
+HIGH_HZ = 5.0
+"""Disturbance frequency of the cross-check above 3 Hz (Hz): between the cardiac frequency and the arm's
+lowest modes (7-10 Hz with today's servo), where the model's phase matters most."""
 
 AXES = {"x": (0, "xy", 0), "y": (1, "xy", 1), "z": (2, "xz", 1)}
 """Tip axis name -> (index in p_tip, plane, plane axis)."""
@@ -244,7 +266,7 @@ def crosscheck(scenario, servo=None, frequency_hz=None, amplitude=0.002, axis="y
     run = case(scenario, frequency_hz, amplitude, axis, settle, periods)
     f = run.disturbance.frequency
     if servo is None:
-        servo = sv.from_scenario(run, None if fmus is None else fmus["LWR4plus"])
+        servo = sv.from_scenario(run, None if fmus is None else fmus[sv.arm_fmu_name(run)])
     pred = predicted_db(run, servo, f, axis)
     return _measured(scenario, run, pred, f, amplitude, axis, settle, progress, fmus)
 
@@ -267,7 +289,7 @@ def crosscheck_fuzzy(scenario, servo=None, frequency_hz=None, amplitude=0.002, a
     f = run.disturbance.frequency
     _, plane, a = _axis(axis)
     if servo is None:
-        servo = sv.from_scenario(run, None if fmus is None else fmus["LWR4plus"])
+        servo = sv.from_scenario(run, None if fmus is None else fmus[sv.arm_fmu_name(run)])
     params = models.mpc_params(run)
     ref = closedloop.reference_of(run)
     fp = make_fuzzy_params(ref, params.dt, run.controller.fuzzy)
@@ -381,3 +403,252 @@ def _cosim_verdict(run, axis, settle, fmus):
         return growth < 1.5, f"error growth over the run x{growth:.3g}"
     except Exception as exc:  # noqa: BLE001 - a diverging run stops with the plant's or IK's error
         return False, f"run stopped: {str(exc).splitlines()[0][:200]}"
+
+
+# ---------------------------------------------------------------------------------------------- gain boundary
+
+@dataclass(frozen=True)
+class GainRun:
+    """One co-simulation of :func:`gain_boundary` at a uniform gain factor.
+
+    Attributes
+    ----------
+    factor : float
+        Factor on every axis' static gain (-).
+    q : list of float
+        Weights giving it.
+    k_per_s : list of float
+        Static gains per plane axis (1/s).
+    model_spectral_radius : float
+        Largest closed-loop pole modulus of the coupled 5-axis model at that factor (-).
+    diverged : bool
+        The co-simulation's verdict (:func:`divergence`).
+    growth_per_s : float
+        Least-squares slope of the log RMS of the error remainder (1/s); NaN if the run stopped.
+    growth : float
+        RMS of its last window over its first (-).
+    note : str
+        Why: the growth, or the error that stopped the run.
+    wall_s : float
+        Wall time of the run (s).
+    """
+
+    factor: float
+    q: list
+    k_per_s: list
+    model_spectral_radius: float
+    diverged: bool
+    growth_per_s: float
+    growth: float
+    note: str
+    wall_s: float
+
+
+@dataclass(frozen=True)
+class GainBoundary:
+    """Predicted against co-simulated critical factor of a uniform gain change (:func:`gain_boundary`).
+
+    Attributes
+    ----------
+    scenario : str
+    dt : float
+        Controller sample time (s).
+    q_base : list of float
+        The weights whose gains are scaled.
+    k_base : list of float
+        Their static gains (1/s).
+    predicted_factor : float
+        The coupled model's simultaneous critical factor (-) (:func:`rcm_cosim.stability.margins.simultaneous_margins`).
+    predicted_db : float
+        The same in dB.
+    predicted_frequency_hz : float
+        Frequency of the model's critical pole (Hz).
+    cosim_factor : float
+        Geometric mean of the final co-simulated bracket (-).
+    cosim_bracket : list of float
+        ``[stable, diverging]`` factors (-).
+    difference : float
+        ``cosim_factor / predicted_factor - 1`` (-).
+    tolerance : float
+        The agreement asked for (-), 0.05.
+    agrees : bool
+        ``|difference| <= tolerance``.
+    criterion : str
+        The divergence criterion in words.
+    runs : list of GainRun
+    elapsed_s : float
+        Wall time of the whole search (s).
+    """
+
+    scenario: str
+    dt: float
+    q_base: list
+    k_base: list
+    predicted_factor: float
+    predicted_db: float
+    predicted_frequency_hz: float
+    cosim_factor: float
+    cosim_bracket: list
+    difference: float
+    tolerance: float
+    agrees: bool
+    criterion: str
+    runs: list = field(default_factory=list)
+    elapsed_s: float = math.nan
+
+
+def scaled_weights(scenario, factor, q_base=None):
+    """Weights ``q`` that make every axis' static gain ``factor`` times that of ``q_base`` (r, dt, p, M kept).
+
+    Parameters
+    ----------
+    scenario : rcm_cosim.scenario.Scenario
+    factor : float
+        Gain factor (-), > 0.
+    q_base : sequence of 3 float or None
+        Default: the scenario's ``controller.mpc.q``.
+
+    Returns
+    -------
+    list of float
+
+    Raises
+    ------
+    ValueError
+        If a scaled gain is beyond the dead-beat ``1/T`` the MPC can reach.
+    """
+    base = models.mpc_params(scenario, q=q_base)
+    k = mpc.gains(base).k_axis
+    q = []
+    for i in range(3):
+        ratio = mpc.ratio_for_gain(base.dt, base.p, base.M, float(factor * k[i]))
+        if ratio is None:
+            raise ValueError(f"{scenario.source}: gain factor {factor:g} puts axis {i} at {factor * k[i]:.4g} 1/s, "
+                             f"beyond what the MPC reaches at T = {base.dt} s")
+        q.append(float(ratio * base.r[i]))
+    return q
+
+
+def divergence(result, frequency_hz, settle, window_s=0.25, growth=2.0):
+    """The divergence criterion (module docstring) on a finished run: (diverged, slope 1/s, growth -, note)."""
+    rec = result.recording
+    t = np.asarray(rec.time, dtype=float)
+    keep = t >= settle
+    n_win = int((t[-1] - settle) // window_s)
+    if n_win < 3:
+        raise ValueError(f"gain-boundary run ends at {t[-1]:.3f} s: fewer than 3 windows of {window_s} s after "
+                         f"settle = {settle} s")
+    rem = np.zeros(int(keep.sum()))
+    for i in range(1, 4):
+        e = np.asarray(rec[f"ref.p_des[{i}]"], dtype=float)[keep] - np.asarray(rec[f"lwr.p_tip[{i}]"], dtype=float)[keep]
+        w = 2 * math.pi * frequency_hz
+        tk = t[keep]
+        A = np.column_stack([np.sin(w * tk), np.cos(w * tk), np.ones_like(tk), tk - tk.mean()])
+        rem += (e - A @ np.linalg.lstsq(A, e, rcond=None)[0]) ** 2
+    idx = ((t[keep] - settle) // window_s).astype(int)
+    rms = np.array([math.sqrt(rem[idx == j].mean()) for j in range(n_win)])
+    mid = settle + window_s * (np.arange(n_win) + 0.5)
+    slope = float(np.polyfit(mid, np.log(np.maximum(rms, 1e-300)), 1)[0])
+    ratio = float(rms[-1] / max(rms[0], 1e-300))
+    diverged = slope > 0 and ratio > growth
+    return diverged, slope, ratio, f"error remainder x{ratio:.3g} over the run ({slope:+.3g} 1/s)"
+
+
+def _gain_run(scenario, factor, q_base, frequency_hz, amplitude, settle, window, fmus, model_rho):
+    """Co-simulate the gain-boundary case at ``factor``: a GainRun."""
+    q = scaled_weights(scenario, factor, q_base)
+    run = sc.replace(scenario, **{"controller.kind": "mpc", "controller.mpc.q": q, "disturbance.kind": "paper",
+                                  "disturbance.amplitude": [amplitude] * 3, "disturbance.frequency": frequency_hz,
+                                  "trajectory.kind": "hold", "run.stop_time": settle + window})
+    k = [float(x) for x in mpc.gains(models.mpc_params(run)).k_axis]
+    t0 = time.time()
+    try:
+        res = closedloop.simulate(run, out_dir=None, progress=False, fmus=fmus)
+    except RcmCosimError as exc:  # a diverging run stops with the IK's, an FMU's or the safety stop's error
+        return GainRun(float(factor), q, k, model_rho(factor), True, math.nan, math.nan,
+                       f"run stopped: {str(exc).splitlines()[0][:200]}", time.time() - t0)
+    t_end = float(res.recording.time[-1])
+    if t_end < run.stop_time - 1.5 * run.controller.dt:
+        return GainRun(float(factor), q, k, model_rho(factor), True, math.nan, math.nan,
+                       f"run ended early at t = {t_end:.3f} s", time.time() - t0)
+    div, slope, ratio, note = divergence(res, frequency_hz, settle)
+    return GainRun(float(factor), q, k, model_rho(factor), bool(div), slope, ratio, note, time.time() - t0)
+
+
+def gain_boundary(scenario, servo=None, q_base=None, amplitude=0.002, frequency_hz=None, settle=1.0, window=6.0,
+                  bracket=0.02, tolerance=0.05, fmus=None, max_runs=14):
+    """Critical factor of a uniform gain change on all loops: coupled model against the co-simulation.
+
+    Parameters
+    ----------
+    scenario : rcm_cosim.scenario.Scenario
+        Any profile: the run keeps its plant (noise, latency, mismatch).
+    servo : ServoModel or None
+        Arm model of the prediction; default linearised from the scenario's arm FMU.
+    q_base : sequence of 3 float or None
+        Weights whose gains are scaled; default the scenario's.
+    amplitude : float
+        Disturbance amplitude on each tip axis (m), the excitation.
+    frequency_hz : float or None
+        Disturbance frequency (Hz); default the scenario's.
+    settle, window : float
+        Transient left out, then the time the criterion looks at (s).
+    bracket : float
+        Stop when the co-simulated bracket is narrower than this, relative (-).
+    tolerance : float
+        Agreement asked for (-).
+    fmus : dict or None
+    max_runs : int
+        Co-simulations at most.
+
+    Returns
+    -------
+    GainBoundary
+    """
+    t0 = time.time()
+    f = scenario.disturbance.frequency if frequency_hz is None else float(frequency_hz)
+    servo = sv.from_scenario(scenario) if servo is None else servo
+    params = models.mpc_params(scenario, q=q_base)
+    delay, st = int(scenario.controller.delay), servo.discrete_task(params.dt)
+    L = models.full_loop(mpc.gains(params), delay, st, at_a_time=False).loop
+    sim = mg.simultaneous_margins(L)
+    model_rho = lambda c: float(np.max(np.abs(mg.closed_loop_poles(L, c))))  # noqa: E731
+    runs = []
+
+    def diverges(c):
+        if len(runs) >= max_runs:
+            raise ValueError(f"gain boundary: no bracket within {max_runs} co-simulations "
+                             f"(factors {[r.factor for r in runs]})")
+        runs.append(_gain_run(scenario, c, q_base, f, amplitude, settle, window, fmus, model_rho))
+        return runs[-1].diverged
+
+    lo, hi = _cosim_bracket(diverges, sim.gain_increase, bracket)
+    c = math.sqrt(lo * hi)
+    diff = c / sim.gain_increase - 1.0
+    return GainBoundary(
+        scenario=scenario.name, dt=params.dt, q_base=list(params.q), k_base=[float(k) for k in mpc.gains(params).k_axis],
+        predicted_factor=sim.gain_increase, predicted_db=sim.gain_margin_db,
+        predicted_frequency_hz=sim.omega_gain / (2 * math.pi), cosim_factor=c, cosim_bracket=[lo, hi],
+        difference=diff, tolerance=tolerance, agrees=abs(diff) <= tolerance,
+        criterion=(f"diverged: the run stops early, or the tip error less its fitted {f:g} Hz sinusoid, offset and "
+                   f"drift grows over [{settle:g}, {settle + window:g}] s (log-RMS slope > 0 and last 0.25 s window "
+                   "over 2x the first)"),
+        runs=runs, elapsed_s=time.time() - t0)
+
+
+def _cosim_bracket(diverges, guess, bracket, widen=1.1):
+    """Bisection in log c between a stable and a diverging co-simulated factor, started around ``guess``.
+
+    ``diverges(c)`` co-simulates; both ends of the bracket are co-simulated (none is taken from the model).
+    """
+    lo, hi = guess / widen, None
+    while diverges(lo):  # the lower end must be stable
+        hi, lo = lo, lo / widen
+    if hi is None:
+        hi = guess * widen
+        while not diverges(hi):  # the upper end must diverge
+            lo, hi = hi, hi * widen
+    while hi / lo > 1.0 + bracket:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (lo, mid) if diverges(mid) else (mid, hi)
+    return lo, hi
