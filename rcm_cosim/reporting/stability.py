@@ -334,7 +334,7 @@ def markdown(a) -> str:
     """analysis.md text from the analysis dict (:func:`analysis_dict`, or analysis.json read back)."""
     L = []
     for section in (_md_model, _md_arm, _md_variants, _md_axes, _md_explanation, _md_disturbance, _md_offsets,
-                    _md_mismatch, _md_path, _md_tuning, _md_fuzzy, _md_crosscheck, _md_boundary,
+                    _md_mismatch, _md_path, _md_tuning, _md_fuzzy, _md_crosscheck, _md_boundary, _md_gain_boundary,
                     _md_crosscheck_fuzzy, _md_figures):
         L += section(a)
     return "\n".join(L) + "\n"
@@ -368,17 +368,27 @@ def _md_arm(a):
 
 def _md_variants(a):
     L = ["## Variants\n",
-         "Worst axis of the plane; GM/PM/DM: gain, phase, delay margins; dist: |e/d| of the position axis "
+         "Worst axis of the plane; GM/PM/DM: loop-at-a-time gain, phase, delay margins; disk: the worst per-loop "
+         "balanced disk margins; simultaneous: the same gain factor (or phase lag) on all five task-axis loops at "
+         "once (coupled 5-axis model, frequency of the critical pole); worst: the smallest of them, which the "
+         "requirement applies to; dist: |e/d| of the position axis "
          f"({a['plane'][1]}) at the breathing frequency {a['frequencies_hz']['breathing']} Hz.\n",
          "| variant | q | r | k (1/s) | delay | arm | stable | 5-axis model stable | isolated-axis stable | "
-         "GM (dB) | PM (deg) | DM (ms) | dist (dB) |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "GM (dB) | PM (deg) | DM (ms) | disk GM (dB) / PM (deg) | simultaneous GM (dB) / PM (deg) at (Hz) | "
+         "worst GM (dB) / PM (deg) | meets requirement | dist (dB) |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     fb = a["frequencies_hz"]["breathing"]
     for v in a["variants"]:
         L.append(f"| {v['name']} | {_f_list(v['q'])} | {_f_list(v['r'])} | {_f_list(v['k_per_s'])} | {v['delay']} | "
                  f"{v['arm']} | {v['stable']} | {v['full_stable']} | {v['isolated_stable']} | "
                  f"{_f(v['gain_margin_db'], '{:.2f}')} | "
                  f"{_f(v['phase_margin_deg'], '{:.1f}')} | {_f(_ms(v['delay_margin_s']), '{:.2f}')} | "
+                 f"{_f(v.get('disk_gain_margin_db'), '{:.2f}')} / {_f(v.get('disk_phase_margin_deg'), '{:.1f}')} | "
+                 f"{_f(v.get('simultaneous_gain_margin_db'), '{:.2f}')} / "
+                 f"{_f(v.get('simultaneous_phase_margin_deg'), '{:.1f}')} at "
+                 f"{_f(v.get('simultaneous_crossover_hz'), '{:.1f}')} | "
+                 f"{_f(v.get('worst_gain_margin_db'), '{:.2f}')} / {_f(v.get('worst_phase_margin_deg'), '{:.1f}')} | "
+                 f"{v.get('meets_requirement')} | "
                  f"{_f(v['disturbance_gain_db'].get(str(fb)), '{:.2f}') if v['stable'] else 'unstable'} |")
     L.append("")
     return L
@@ -463,14 +473,18 @@ def _md_tuning(a):
     if not t:
         return []
     L = ["## Tuning\n",
-         f"Requirement: GM >= {t['requirement']['gm_db']} dB, PM >= {t['requirement']['pm_deg']} deg on every "
-         "task axis loop (coupled), with the delay and the arm. Largest q (r fixed) meeting it, rounded down "
+         f"Requirement: GM >= {t['requirement']['gm_db']} dB, PM >= {t['requirement']['pm_deg']} deg on the worst "
+         "of every task axis loop's gain, phase and disk margins (coupled) and the simultaneous margins of all five "
+         "loops, with the delay and the arm. Largest q (r fixed) meeting it, rounded down "
          "to two digits; the isolated-axis search is its starting point.\n",
-         "| dt (ms) | q | r | k (1/s) | limiting loops | isolated-axis search q |\n|---|---|---|---|---|---|"]
+         "| dt (ms) | q | r | k (1/s) | passes | least slack | simultaneous GM (dB) / PM (deg) | limiting loops | "
+         "isolated-axis search q |\n|---|---|---|---|---|---|---|---|---|"]
     for dt_key, x in t["by_dt"].items():
         iso = _f_list(x["isolated_q"]) if x.get("isolated_q") else "-"
+        sim = x.get("simultaneous") or {}
         L.append(f"| {float(dt_key) * 1e3:g} | {_f_list(x['q'])} | {_f_list(x['r'])} | {_f_list(x['k_per_s'])} | "
-                 f"{x['limiting']} | {iso} |")
+                 f"{x['passes']} | {x.get('worst', '-')} | {_f(sim.get('gain_margin_db'), '{:.2f}')} / "
+                 f"{_f(sim.get('phase_margin_deg'), '{:.1f}')} | {x['limiting']} | {iso} |")
     L.append("")
     return L
 
@@ -533,7 +547,7 @@ def _md_crosscheck(a):
               f"{c['error_amplitude_m'] * 1e3:.4f} | {c['fit_residual_m'] * 1e3:.5f} |", ""]
     ce = a.get("crosscheck_extra")
     if ce:
-        L += ["Tuned weights at each sample time:\n",
+        L += ["Tuned weights at each sample time, at the breathing and cardiac frequencies and one above 3 Hz:\n",
               "| dt (ms) | q | frequency (Hz) | predicted (dB) | measured (dB) | difference (dB) |",
               "|---|---|---|---|---|---|"]
         for x in ce:
@@ -557,6 +571,29 @@ def _md_boundary(a):
                  f"{'stable' if p['coupled_stable'] else 'unstable'} (rho {p['coupled_spectral_radius']:.4f}) | "
                  f"{'stable' if p['isolated_stable'] else 'unstable'} | "
                  f"{'stable' if p['cosim_stable'] else 'unstable'} ({p['cosim']}) |")
+    L.append("")
+    return L
+
+
+def _md_gain_boundary(a):
+    gb = a.get("gain_boundary")
+    if not gb:
+        return []
+    lo, hi = gb["cosim_bracket"]
+    L = ["### Uniform gain change on all loops: predicted against co-simulated critical factor\n",
+         f"Weights q = {_f_list(gb['q_base'])} (k = {_f_list(gb['k_base'])} 1/s) at dt = {gb['dt'] * 1e3:g} ms, every "
+         "static gain times the same factor (weights from `mpc.ratio_for_gain`). Predicted by the coupled 5-axis "
+         f"model: {gb['predicted_factor']:.4g} ({_f(gb['predicted_db'], '{:.2f}')} dB, critical pole at "
+         f"{_f(gb['predicted_frequency_hz'], '{:.1f}')} Hz). Co-simulated by bisection: between {lo:.4g} (stable) and "
+         f"{hi:.4g} (diverging), {gb['cosim_factor']:.4g}; difference {100 * gb['difference']:+.1f} % "
+         f"({'within' if gb['agrees'] else 'OUTSIDE'} the {100 * gb['tolerance']:g} % asked for), "
+         f"{len(gb['runs'])} runs, {gb['elapsed_s']:.0f} s. Criterion: {gb['criterion']}.\n",
+         "| factor | model spectral radius | co-simulation | remainder growth | slope (1/s) | wall (s) |",
+         "|---|---|---|---|---|---|"]
+    for r in sorted(gb["runs"], key=lambda r: r["factor"]):
+        L.append(f"| {r['factor']:.4g} | {r['model_spectral_radius']:.5f} | "
+                 f"{'diverged' if r['diverged'] else 'stable'} ({r['note']}) | {_f(r['growth'])} | "
+                 f"{_f(r['growth_per_s'])} | {r['wall_s']:.1f} |")
     L.append("")
     return L
 
