@@ -12,11 +12,16 @@ from rcm_cosim import scenario
 from rcm_cosim.blocks.mpc_fuzzy import MPCFuzzyController
 from rcm_cosim.cosim.fmu import CosimError
 from rcm_cosim.cosim.recording import Recording
+from rcm_cosim.plants.build import ensure_fmus
 from rcm_cosim.scenario import ScenarioError
 
 
+IDEAL = {"plant.profile": "ideal"}  # the rigid twin of the controller's model: the earlier numbers, kept
+
+
 def short(name, stop=1.5, **over):
-    return scenario.replace(scenario.load(name), **{"run.stop_time": stop, **over})
+    """A short run of a packaged scenario, on the ideal arm unless ``over`` sets ``plant.profile``."""
+    return scenario.replace(scenario.load(name), **{"run.stop_time": stop, **IDEAL, **over})
 
 
 @pytest.mark.parametrize("name,kind,dt,traj_mm,rcm_mm", [
@@ -40,7 +45,7 @@ def test_short_run_tracks_the_path(name, kind, dt, traj_mm, rcm_mm):
 
 def test_10ms_scenario_stays_stable_over_the_whole_path():
     # the loop's growth is slow near the stability limit: a short run would not show it
-    r = closedloop.simulate(scenario.load("experiment-two-sine-10ms"), progress=False)
+    r = closedloop.simulate(scenario.replace(scenario.load("experiment-two-sine-10ms"), **IDEAL), progress=False)
     assert r.metrics.rmse_traj_mm < 0.5 and r.metrics.max_traj_mm < 1.0
 
 
@@ -149,7 +154,7 @@ _VARIANTS = [("experiment-one-sine", {}), ("experiment-two-sine", {}), ("breathi
 
 
 def _built(name, over):
-    s = scenario.replace(scenario.load(name), **over) if over else scenario.load(name)
+    s = scenario.replace(scenario.load(name), **{**IDEAL, **over})
     q_start = np.array(s.q_seed)  # the start values' keys do not depend on the solved start
     system, _ = closedloop.build_system(s, q_start=q_start)
     return s, system
@@ -217,3 +222,47 @@ def test_long_run_metrics_are_over_every_sample_with_a_decimated_copy(tmp_path, 
     assert np.array_equal(r.e_traj, full.e_traj[::2])
     assert all(p.stat().st_size > 0 for p in result_figures(r))
     assert np.array_equal(r.recording.all_rows(["lwr.p_tip[2]"])["lwr.p_tip[2]"], full.recording["lwr.p_tip[2]"])
+
+
+# -- what the controller measures, what the summary records, how a safety stop ends the run ---------
+
+def test_the_tool_pose_from_the_measured_joints_is_the_arm_fmus_own(monkeypatch):
+    """The MPC block measuring only joint angles (as with the realistic arm's FRI) takes the tool pose from
+    its model's forward kinematics; on the ideal arm that pose is the FMU's p_tip and u_tool (computed in C,
+    independently), so the run is the same to rounding."""
+    s = short("experiment-one-sine", 1.0, **{"controller.kind": "mpc"})
+    exact = closedloop.simulate(s, progress=False)
+    monkeypatch.setattr(closedloop, "_pose_from_joints", lambda scenario: True)
+    system, _ = closedloop.build_system(s, q_start=exact.q_start)
+    assert not any(c.dst in ("ctrl.p_tip[1]", "ctrl.p_tip", "ctrl.u_tool") for c in system.connections)
+    fk = closedloop.simulate(s, progress=False)
+    assert np.max(np.abs(fk.e_traj - exact.e_traj)) < 1e-12 and np.max(np.abs(fk.e_rcm - exact.e_rcm)) < 1e-12
+    assert fk.metrics.rmse_traj_mm == pytest.approx(exact.metrics.rmse_traj_mm, rel=1e-9)
+
+
+def test_summary_records_the_ideal_plant(tmp_path):
+    r = closedloop.simulate(short("experiment-one-zigzag", 0.2), out_dir=tmp_path, progress=False)
+    plant = json.loads((tmp_path / "summary.json").read_text())["plant"]
+    assert plant["profile"] == "ideal" and plant["fmu"] == "LWR4plus" and plant["seed"] is None
+    assert plant["start_values"]["tool_length"] == 0.35 and plant["start_values"]["q0[4]"] == r.q_start[3]
+    md = fmpy.read_model_description(str(ensure_fmus()["LWR4plus"])).modelVariables
+    # every parameter the arm worked with: the FMU's defaults beneath the values the scenario set
+    assert set(plant["values"]) == {v.name for v in md if v.causality == "parameter"}
+    assert plant["values"]["K[1]"] == float(next(v.start for v in md if v.name == "K[1]"))
+    assert plant["values"]["q0[4]"] == r.q_start[3] and plant["values"]["tool_length"] == 0.35
+    assert json.loads((tmp_path / "summary.json").read_text())["versions"]["fmus"]["LWR4plus"]["guid"]
+
+
+def test_an_arm_that_ends_the_run_is_a_safety_stop_with_the_fmus_message(tmp_path):
+    line = "safety stop: joint 4 at 2.31 rad/s exceeds its limit 2.23 rad/s (128 deg/s) at t = 1.234 s"
+    rec = Recording(["lwr.q[1]"], ["rad"])
+    rec.append(0.0, np.zeros(1))
+    rec.meta["terminated"] = {"component": "lwr", "time": 1.234, "message": "FMU 'lwr' asked to terminate",
+                              "last_row_time": 0.0, "log": ["[error] " + line]}
+    with pytest.raises(closedloop.SafetyStop) as err:
+        closedloop._raise_safety_stop(rec, tmp_path)
+    e = err.value
+    assert line in str(e) and "signals.csv (1 rows up to t = 0.0 s) kept" in str(e)
+    assert e.time == 1.234 and e.component == "lwr" and e.partial_dir == tmp_path
+    rec.meta["terminated"]["component"] = "organ"  # another FMU ending the run early is a normal end
+    closedloop._raise_safety_stop(rec, tmp_path)

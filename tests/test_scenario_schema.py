@@ -162,7 +162,9 @@ def _plant_rows(model):
     return {row["name"]: row for row in rows["variables"]}
 
 
-_PLANTS = {"robot.fmu": _plant_rows("LWR4plus"), "disturbance.fmu": _plant_rows("OrganMotion")}
+# the arm's table holds the variables of both arm FMUs (plant.profile picks one)
+_PLANTS = {"robot.fmu": _plant_rows("LWR4plus"),  # TMP
+           "disturbance.fmu": _plant_rows("OrganMotion")}
 _ARRAYS = {name for rows in _PLANTS.values() for name, row in rows.items() if row.get("size")}
 
 
@@ -211,3 +213,66 @@ def test_servo_and_friction_fields_reach_the_fmu_and_the_feedforward(tmp_path):
     assert start["friction_scale"] == 0.5 and start["K[1]"] == 900 and start["K[7]"] == 30
     with pytest.raises(ScenarioError, match=r"'robot.servo_k\[2\]' must be > 0"):
         load(tmp_path, "[robot]\nservo_k = [900, 900, 0, 400, 30, 30, 30]\n")
+
+
+# -- [plant]: the arm plant's profile and its realistic-arm settings ---------------------------------
+
+def test_plant_defaults_are_the_realistic_arm(tmp_path):
+    s, _ = load(tmp_path)
+    p = s.plant
+    assert (p.profile, p.seed, p.noise, p.mass_scale, p.mismatch_seed, p.saturate) == ("lwr4plus", 1, True, 0.0, 1,
+                                                                                        False)
+    assert p.command_latency is None and p.measurement_latency is None  # absent: the FMU's own default
+    assert p.arm_fmu == "LWR4plusElastic" and scenario.replace(s, **{"plant.profile": "ideal"}).plant.arm_fmu == \
+        "LWR4plus"
+
+
+@pytest.mark.parametrize("name", sorted(scenario.packaged()), ids=str)
+def test_every_packaged_scenario_runs_the_realistic_arm(name):
+    assert scenario.load(name).plant.profile == "lwr4plus"
+
+
+@pytest.mark.parametrize("extra, field, what", [
+    ('profile = "kuka"', "plant.profile", "'kuka' is not one of lwr4plus, ideal"),
+    ("command_latency = -1", "plant.command_latency", ">= 0, got -1"),
+    ("measurement_latency = 1.5", "plant.measurement_latency", "expected an integer, got 1.5"),
+    ("seed = -3", "plant.seed", ">= 0, got -3"),
+    ("noise = 1", "plant.noise", "expected true or false, got 1"),
+    ("mass_scale = -0.1", "plant.mass_scale", ">= 0, got -0.1"),
+    ("mass_scale = nan", "plant.mass_scale", "must be finite"),
+    ("mismatch_seed = \"a\"", "plant.mismatch_seed", "expected an integer"),
+    ("saturate = \"no\"", "plant.saturate", "expected true or false"),
+    ("latency = 1", "plant.latency", "unknown field"),
+], ids=["profile", "command_latency", "measurement_latency", "seed", "noise", "mass_scale", "nan", "mismatch_seed",
+        "saturate", "unknown"])
+def test_bad_plant_fields_are_refused_naming_file_field_and_value(tmp_path, extra, field, what):
+    path = tmp_path / "bad.toml"
+    path.write_text(BASE + f"[plant]\n{extra}\n")
+    with pytest.raises(ScenarioError) as err:
+        scenario.load(path)
+    assert f"'{field}'" in str(err.value) and what in str(err.value) and str(path) in str(err.value)
+
+
+def test_realistic_arm_fields_are_refused_with_the_ideal_profile(tmp_path):
+    with pytest.raises(ScenarioError, match=r"s.toml: field\(s\) plant.mass_scale = 0.1, plant.noise = false "
+                                            r"describe the realistic arm, but plant.profile = 'ideal'"):
+        load(tmp_path, '[plant]\nprofile = "ideal"\nnoise = false\nmass_scale = 0.1\n')
+    s, _ = load(tmp_path, '[plant]\nprofile = "ideal"\n')
+    assert s.plant.profile == "ideal"
+
+
+def test_plant_fields_own_their_fmu_variables(tmp_path):
+    """The FMU variables a [plant] field sets may not be set again in [robot.fmu] (one quantity, one place)."""
+    owned = {o.variable: o for o in schema.FMU_OWNERS if o.table == "robot.fmu"}
+    for var, field in [("seed", "plant.seed"), ("noise_on", "plant.noise"), ("command_latency", "plant.command_latency"),
+                       ("measurement_latency", "plant.measurement_latency"), ("saturate", "plant.saturate")]:
+        assert owned[var].field == field
+    for var in ("link_mass", "link_com", "link_inertia", "friction_coulomb", "friction_viscous"):
+        assert "plant.mass_scale" in owned[var].owner and "plant.mismatch_seed" in owned[var].owner
+    with pytest.raises(ScenarioError, match=r"'robot.fmu.noise_on' = false duplicates plant.noise \(= true\)"):
+        load(tmp_path, "[robot.fmu]\nnoise_on = false\n")
+
+
+def test_the_ideal_arm_gets_only_the_robot_fields(tmp_path):
+    s, _ = load(tmp_path, '[plant]\nprofile = "ideal"\n[robot]\nfriction_scale = 0.5\n')
+    assert scenario.arm_parameters(s) == scenario.lwr_parameters(s) == {"tool_length": 0.35, "friction_scale": 0.5}

@@ -2,7 +2,9 @@
 
 System (instance names as they appear in signals.csv):
 
-- ``lwr``   the LWR4plus FMU (joint servo, dynamics, tool);
+- ``lwr``   the arm FMU of ``plant.profile``: LWR4plusElastic for ``lwr4plus`` (the realistic arm: elastic
+  joints, joint impedance controller, friction, sensors, FRI latency, velocity safety stop, the plant's
+  own link set) or LWR4plus for ``ideal`` (joint servo and rigid dynamics, the controller's own model);
 - ``organ`` the OrganMotion FMU, present for the ``paper`` disturbance (mode 1: the periodic sinusoid)
   and the ``organ`` scenario (mode 0: breathing tissue and trocar, tissue contact force on the tip);
 - ``ctrl``  the controller block (MPC with or without fuzzy, or the decoupled baseline);
@@ -15,6 +17,19 @@ distance, was already refused when the scenario was loaded: rcm_cosim.scenario.c
 
 The FMU start values come from the scenario's fields (the variables of rcm_cosim.scenario.FMU_OWNERS)
 and from its free-form ``[robot.fmu]`` / ``[disturbance.fmu]`` tables for every other variable.
+
+What the controller measures: with ``lwr4plus`` only what the LWR4+'s FRI interface reports, the
+measured joint positions ``lwr.q_msr`` (quantised, noisy, one FRI sample late by default); the MPC
+block takes the tool pose from their forward kinematics in its nominal model and no block reads a
+joint velocity (the fuzzy term differentiates the measured plane states backward). With ``ideal`` the
+controller reads the FMU's exact ``lwr.q``, ``lwr.p_tip``, ``lwr.u_tool`` as before. The metrics always
+use the true ``lwr.p_tip`` and ``lwr.u_tool``. The controller's models (IK, feedforward, gravity) are the
+nominal table ``LWR4PLUS`` in both profiles; the plant of ``lwr4plus`` has its own link set
+(rcm_cosim.scenario.plant_link_set, perturbed by ``plant.mass_scale``).
+
+A safety stop of the realistic arm (a joint over its speed limit, with ``plant.saturate`` false) ends
+the run: :class:`SafetyStop` names the joint, its speed, the limit and the time from the FMU's log;
+signals.csv up to the stop is kept, summary.json is not written.
 """
 
 from __future__ import annotations
@@ -44,7 +59,8 @@ from rcm_cosim.plants.build import ensure_fmus
 from rcm_cosim.model.lwr4plus import LWR4PLUS
 from rcm_cosim.app.metrics import Metrics, RunningErrors, errors, summarise
 from rcm_cosim.app.outdir import write_atomic
-from rcm_cosim.scenario import Scenario, ScenarioError, lwr_parameters
+from rcm_cosim.cosim.errors import CosimError
+from rcm_cosim.scenario import Scenario, ScenarioError, arm_parameters
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +74,14 @@ class Result:
     e_rcm: np.ndarray  # m, per sample of recording.kept()
     q_start: np.ndarray  # rad
     out_dir: Path | None
+
+
+class SafetyStop(CosimError):
+    """The realistic arm stopped the run: a joint exceeded its speed limit (the LWR4+'s safety stop).
+
+    The message is the FMU's (joint, speed, limit, time); ``time`` is when it stopped (s) and
+    ``partial_dir`` the folder holding signals.csv up to the stop (None for a run without out_dir).
+    """
 
 
 def reference_of(scenario: Scenario) -> Reference:
@@ -109,15 +133,16 @@ def check_reachable(scenario: Scenario, robot, q_start, samples: int = 60) -> No
             raise ScenarioError(f"{where} is not reachable through the RCM point {fmt(p_rcm)} m: {exc}") from None
 
 
-def make_controller(scenario: Scenario, robot, q_start):
-    """The scenario's controller block (named "ctrl"), started at `q_start` (rad)."""
+def make_controller(scenario: Scenario, robot, q_start, fmus: dict | None = None):
+    """The scenario's controller block (named "ctrl"), started at `q_start` (rad); ``fmus`` (name -> path)
+    only to read the realistic arm's default commanded stiffness (:func:`commanded_stiffness`)."""
     c = scenario.controller
     ref = reference_of(scenario)
     moving = scenario.disturbance.kind == "organ"
     where = f"{scenario.source}: field 'controller"
     # the servo the feedforward models is the FMU's: both from robot.servo_k and robot.friction_scale
-    servo = (servo_model(K=scenario.servo_k, friction_scale=scenario.friction_scale) if c.servo_feedforward
-             else None)
+    servo = (servo_model(K=commanded_stiffness(scenario, fmus), friction_scale=scenario.friction_scale)
+             if c.servo_feedforward else None)
     if c.kind == "decoupled":
         try:
             gains = DecoupledGains(**c.decoupled)
@@ -137,7 +162,43 @@ def make_controller(scenario: Scenario, robot, q_start):
             raise ScenarioError(f"{where}.fuzzy': {exc}") from None
     return MPCFuzzyController("ctrl", robot, ref, params, fuzzy, _ik_params(scenario), q_start=q_start,
                               delay=c.delay, moving=moving, disturbed=scenario.disturbance.kind == "paper",
-                              feedforward=c.mpc["feedforward"], servo=servo, command=c.mpc["command"])
+                              feedforward=c.mpc["feedforward"], servo=servo, command=c.mpc["command"],
+                              pose_from_q=_pose_from_joints(scenario))
+
+
+def _pose_from_joints(scenario: Scenario) -> bool:
+    """Whether the MPC block measures the tool by the forward kinematics of the measured joint angles
+    (the realistic arm's FRI reports no tool pose) rather than reading the arm FMU's exact one."""
+    return scenario.plant.profile != "ideal"
+
+
+def commanded_stiffness(scenario: Scenario, fmus: dict | None = None):
+    """The joint stiffness the arm FMU works with (N m/rad, 7 values), which the servo feedforward's model
+    takes: ``robot.servo_k``; absent, None for the ideal arm (the parameter table's servo_k, which is the
+    LWR4plus FMU's default) and the LWR4plusElastic FMU's default commanded stiffness for lwr4plus (read
+    from its model description: one home, the parameter table it is compiled from)."""
+    if scenario.servo_k is not None or scenario.plant.profile == "ideal":
+        return scenario.servo_k
+    fmus = ensure_fmus() if fmus is None else fmus
+    start = fmu_parameters(fmus[scenario.plant.arm_fmu])
+    return tuple(float(start[f"K[{i}]"]) for i in range(1, 8))
+
+
+def fmu_parameters(path) -> dict:
+    """Every parameter of an FMU with its start value (its model description), by variable name."""
+    md = fmpy.read_model_description(str(path))
+    return {v.name: _start_value(v) for v in md.modelVariables if v.causality == "parameter" and v.start is not None}
+
+
+def _start_value(v):
+    """A model description's start string as the value it stands for (bool, int or float)."""
+    if v.type == "Boolean":
+        return v.start in ("true", "1", True)
+    if v.type in ("Integer", "Enumeration") or v.type.startswith(("Int", "UInt")):
+        return int(v.start)
+    if v.type == "String":
+        return v.start
+    return float(v.start)
 
 
 def _organ_start(scenario: Scenario) -> dict:
@@ -163,18 +224,19 @@ def build_system(scenario: Scenario, fmus: dict | None = None, robot=None, q_sta
     sysm = System(scenario.name)
     # FMU start values: the scenario's fields own the ones in scenario.FMU_OWNERS (the loader refuses them
     # in the free-form tables), the free-form tables set the rest
-    lwr_start = lwr_parameters(scenario)
+    lwr_start = arm_parameters(scenario)
     lwr_start.update({f"q0[{i}]": float(v) for i, v in enumerate(q_start, start=1)})
     # the servo holds the start until the first command arrives (so tau at t0 is the holding torque)
     lwr_start.update({f"q_ref[{i}]": float(v) for i, v in enumerate(q_start, start=1)})
-    sysm.add_fmu("lwr", fmus["LWR4plus"], lwr_start)
+    sysm.add_fmu("lwr", fmus[scenario.plant.arm_fmu], lwr_start)
     kind = scenario.disturbance.kind
     if kind != "none":
         sysm.add_fmu("organ", fmus["OrganMotion"], _organ_start(scenario))
-    ctrl = sysm.add_block(make_controller(scenario, robot, q_start))
+    ctrl = sysm.add_block(make_controller(scenario, robot, q_start, fmus))
     sysm.add_block(ReferenceBlock("ref", scenario.step, reference_of(scenario), moving=kind == "organ"))
-    sysm.connect("lwr.q", "ctrl.q")
-    if isinstance(ctrl, MPCFuzzyController):
+    ideal = scenario.plant.profile == "ideal"
+    sysm.connect("lwr.q" if ideal else "lwr.q_msr", "ctrl.q")  # the realistic arm: what the FRI reports
+    if isinstance(ctrl, MPCFuzzyController) and not ctrl.pose_from_q:
         sysm.connect("lwr.p_tip", "ctrl.p_tip")
         sysm.connect("lwr.u_tool", "ctrl.u_tool")
     sysm.connect("ctrl.q_ref", "lwr.q_ref")
@@ -191,6 +253,8 @@ def build_system(scenario: Scenario, fmus: dict | None = None, robot=None, q_sta
         sysm.connect("organ.f_contact", "lwr.f_tip")
         sysm.record("organ.penetration")
     sysm.record("lwr.p_tip", "lwr.u_tool", "lwr.p_flange", "lwr.tau", "lwr.qd", "lwr.limit")
+    if not ideal:  # the true joint angles beside the measured ones, the joint torque, the stop flag
+        sysm.record("lwr.q", "lwr.tau_J", "lwr.safety_stop")
     return sysm, q_start
 
 
@@ -209,6 +273,7 @@ def simulate(scenario: Scenario, out_dir=None, progress="auto", fmus: dict | Non
     running = RunningErrors()
     rec = Master(progress=progress).run(system, scenario.stop_time, scenario.step, out_dir=out_dir,
                                         observers=[running])
+    _raise_safety_stop(rec, out_dir)
     kept = rec.kept()
     e_traj, e_rcm = errors(kept.vector("lwr.p_tip", 3), kept.vector("lwr.u_tool", 3),
                            kept.vector("ref.p_des", 3), kept.vector("ref.p_rcm", 3))
@@ -220,6 +285,22 @@ def simulate(scenario: Scenario, out_dir=None, progress="auto", fmus: dict | Non
     return result
 
 
+def _raise_safety_stop(rec: Recording, out_dir: Path | None) -> None:
+    """The arm FMU ended the run early: raise :class:`SafetyStop` with its message (signals.csv, streamed
+    by the master, holds the rows up to the stop). Another FMU ending the run early is a normal end."""
+    term = rec.meta.get("terminated")
+    if not term or term["component"] != "lwr":
+        return
+    said = [line for line in term.get("log", ()) if "safety stop" in line]
+    what = said[-1] if said else term["message"]
+    rows = f"{len(rec)} rows up to t = {term['last_row_time']!r} s"
+    where = f"; signals.csv ({rows}) kept in {out_dir}" if out_dir is not None else f" ({rows} recorded)"
+    exc = SafetyStop(f"the arm stopped the run: {what}{where}", component="lwr", time=term["time"],
+                     log=tuple(term.get("log", ())))
+    exc.partial_dir = out_dir
+    raise exc
+
+
 def _fmu_info(path) -> dict:
     """What identifies an FMU in a summary: its file name (not where this machine keeps it), GUID, versions."""
     md = fmpy.read_model_description(str(path))
@@ -227,15 +308,32 @@ def _fmu_info(path) -> dict:
             "generationTool": md.generationTool, "version": getattr(md, "version", None)}
 
 
+def plant_record(scenario: Scenario, q_start, fmus: dict) -> dict:
+    """What summary.json says of the arm plant: the profile, its FMU, the noise seed (None for the ideal
+    arm, which has no noise), every start value the run set on the arm FMU (``start_values``) and every
+    parameter value the arm worked with (``values``: the FMU's defaults with those start values over them)."""
+    p = scenario.plant
+    start = arm_parameters(scenario)
+    start.update({f"q0[{i}]": float(v) for i, v in enumerate(q_start, start=1)})
+    values = fmu_parameters(fmus[p.arm_fmu])
+    values.update({k: v for k, v in start.items() if k in values})
+    record = {"profile": p.profile, "fmu": p.arm_fmu, "seed": None if p.profile == "ideal" else p.seed}
+    if p.profile != "ideal":
+        record.update({"noise": p.noise, "mass_scale": p.mass_scale, "mismatch_seed": p.mismatch_seed,
+                       "saturate": p.saturate})
+    return record | {"start_values": start, "values": values}
+
+
 def summary(result: Result, fmus: dict) -> dict:
     s = result.scenario
-    used = ["LWR4plus"] + (["OrganMotion"] if s.disturbance.kind != "none" else [])
+    used = [s.plant.arm_fmu] + (["OrganMotion"] if s.disturbance.kind != "none" else [])
     return {
         "scenario": s.name,
         "source": s.source,
         **result.metrics.as_dict(),
         "samples": int(len(result.recording)),
         "q_start_rad": [float(v) for v in result.q_start],
+        "plant": plant_record(s, result.q_start, fmus),
         "configuration": s.config,
         "versions": {"rcm_cosim": __version__, "fmpy": fmpy.__version__,
                      "fmus": {name: _fmu_info(fmus[name]) for name in used}},

@@ -4,6 +4,10 @@ compensation, projection back to 3D and inverse kinematics to joint references f
 One sample at t_k (sample time T):
 
 1. Project the measured tool (tip `p_tip`, axis `u_tool`) into the x-y and x-z planes: X = (x, y|z, theta).
+   With `pose_from_q` (the realistic arm, whose FRI interface reports joint positions only) the measured
+   tool is the forward kinematics of the measured joint angles `q` in the controller's own (nominal)
+   model, instead of the `p_tip`, `u_tool` inputs. No rate is measured: the fuzzy term's dX (step 3) is
+   the backward difference of these plane states.
 2. Desired plane states from the desired tip and the RCM point (eqs. 1-3 with atan2). The horizon W holds
    the desired states at t_{k+1} .. t_{k+p}: the path is known ahead; measured tissue and trocar motion
    is held at its current value (it is not known ahead).
@@ -47,6 +51,7 @@ import numpy as np
 
 from rcm_cosim.laws import feedforward as ff
 from rcm_cosim.model import geometry, ik
+from rcm_cosim.model import robot as robot_mod
 from rcm_cosim.laws import mpc
 from rcm_cosim.cosim.block import DiscreteBlock, pack, vector
 from rcm_cosim.laws.fuzzy import FuzzyCompensator, FuzzyParams
@@ -91,12 +96,17 @@ class MPCFuzzyController(DiscreteBlock):
         Add the joint-servo feedforward of the desired path to q_ref; None: no servo feedforward.
     command : {"paper", "pivot"}
         How the virtual tool's states make the commanded pose (see the module docstring).
+    pose_from_q : bool
+        Measure the tool by the forward kinematics of the input ``q`` (rad) in ``robot``; the block then has
+        no ``p_tip`` and ``u_tool`` inputs. False: read them (the ideal arm FMU's exact tool pose).
     """
 
     def __init__(self, name, robot, reference: Reference, mpc_params: mpc.MPCParams, fuzzy_params=None,
                  ik_params=ik.DEFAULT, q_start=None, delay=False, moving=False, disturbed=False,
-                 feedforward=True, servo=None, command="paper"):
-        inputs = {**vector("q", 7, "rad"), **vector("p_tip", 3, "m"), **vector("u_tool", 3, "1")}
+                 feedforward=True, servo=None, command="paper", pose_from_q=False):
+        inputs = vector("q", 7, "rad")
+        if not pose_from_q:
+            inputs.update({**vector("p_tip", 3, "m"), **vector("u_tool", 3, "1")})
         if moving:
             inputs.update({**vector("d_tissue", 3, "m"), **vector("v_tissue", 3, "m/s"),
                            **vector("d_trocar", 3, "m"), **vector("v_trocar", 3, "m/s")})
@@ -119,6 +129,7 @@ class MPCFuzzyController(DiscreteBlock):
         self.q_start = None if q_start is None else np.asarray(q_start, dtype=float)
         self.moving, self.disturbed, self.feedforward = moving, disturbed, feedforward
         self.servo = servo
+        self.pose_from_q = pose_from_q
         if command not in COMMANDS:
             raise ValueError(f"command must be one of {', '.join(COMMANDS)}, got {command!r}")
         self.command, self.pivot = command, command == "pivot"
@@ -137,10 +148,19 @@ class MPCFuzzyController(DiscreteBlock):
         # a delayed block holds the arm where it is during its first sample
         q = np.array([inputs[f"q[{i}]"] for i in range(1, 8)])
         zero3 = np.zeros(3)
-        p_tip = _unpack3(inputs, "p_tip")
+        p_tip, u_tool = self._measured_tool(inputs)
         return {**pack("q_ref", q), **pack("qd_ref", np.zeros(7)), **pack("p_cmd", p_tip),
-                **pack("u_cmd", _unpack3(inputs, "u_tool")),
+                **pack("u_cmd", u_tool),
                 **pack("u_xy", zero3), **pack("u_xz", zero3), **pack("uf_xy", zero3), **pack("uf_xz", zero3)}
+
+    def _measured_tool(self, inputs):
+        """The measured tip (m) and tool axis (not normalised): the inputs, or with ``pose_from_q`` the
+        forward kinematics of the measured joint angles in the controller's model."""
+        if not self.pose_from_q:
+            return _unpack3(inputs, "p_tip"), _unpack3(inputs, "u_tool")
+        q = np.array([inputs[f"q[{i}]"] for i in range(1, 8)])
+        _, _, p_tip, u_tool = robot_mod.forward(self.robot, self.data, q)
+        return p_tip, u_tool
 
     def _desired(self, t, inputs):
         """Desired plane states now and over the horizon W, their rates now and over the moves V, and the
@@ -166,7 +186,7 @@ class MPCFuzzyController(DiscreteBlock):
 
     def compute(self, t, inputs):
         """One sample (the steps of the module docstring)."""
-        p_tip, u_tool = _unpack3(inputs, "p_tip"), _unpack3(inputs, "u_tool")
+        p_tip, u_tool = self._measured_tool(inputs)
         u_tool = u_tool / math.sqrt(u_tool @ u_tool)
         X = dict(zip(PLANES, geometry.plane_states(p_tip, u_tool)))  # step 1
         X_d, dX_d, W, V, path = self._desired(t, inputs)  # step 2

@@ -9,7 +9,10 @@ Exit status
     failed build or export. One line ``rcm-cosim <command>: error: <message>`` on stderr, no
     traceback. Every such error derives from :class:`rcm_cosim.errors.RcmCosimError`.
 1
-    Anything else: a bug, reported with Python's traceback.
+    The realistic arm's safety stop ended a run (a joint over its speed limit, ``plant.saturate`` false):
+    one line naming the joint, its speed, the limit and the time, and where signals.csv up to the stop
+    is (no summary.json, no complete.json; run_error.json holds the record). Anything else that is not
+    one of the project's errors gets 1 too: a bug, reported with Python's traceback.
 130, 143
     Interrupted by Ctrl-C (SIGINT) or SIGTERM (128 + the signal's number): one line on stderr naming
     where the partial results are, the error record ``run_error.json`` written there, temporary
@@ -21,6 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rcm_cosim.app.closedloop import SafetyStop
 from rcm_cosim.app.interrupt import exit_status, signal_name, stop_on_signals
 from rcm_cosim.errors import RcmCosimError
 from rcm_cosim.exchange.controller_fmu import ExportError
@@ -31,13 +35,15 @@ from rcm_cosim.model.ik import IKError
 from rcm_cosim.plants.build import FmuBuildError
 from rcm_cosim.scenario import ScenarioError
 
-__all__ = ["EXIT_OK", "EXIT_ERROR", "EXIT_BUG", "EPILOG", "UsageError", "USER_ERRORS", "run_command"]
+__all__ = ["EXIT_OK", "EXIT_ERROR", "EXIT_BUG", "EXIT_SAFETY_STOP", "EPILOG", "UsageError", "USER_ERRORS", "run_command"]
 
 EXIT_OK, EXIT_ERROR, EXIT_BUG = 0, 2, 1
+EXIT_SAFETY_STOP = 1  # fixed by issue 11's interface: the arm's safety stop ends a run with status 1
 
-EPILOG = ("exit status: 0 done (also when an FMU ends the run early); 2 user, scenario or run error "
-          "(one line on stderr); 1 unexpected failure (a bug: Python's traceback); 130 / 143 interrupted by "
-          "Ctrl-C / SIGTERM (partial results kept, run_error.json)")
+EPILOG = ("exit status: 0 done (also when an FMU other than the arm ends the run early); 2 user, scenario or "
+          "run error (one line on stderr); 1 the arm's safety stop (one line: joint, speed, limit, time; "
+          "signals.csv up to the stop kept) or an unexpected failure (a bug: Python's traceback); 130 / 143 "
+          "interrupted by Ctrl-C / SIGTERM (partial results kept, run_error.json)")
 
 
 class UsageError(RcmCosimError):
@@ -58,6 +64,9 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         with stop_on_signals():
             return args.func(args)
+    except SafetyStop as exc:
+        print(f"rcm-cosim {args.command}: safety stop: {exc}", file=sys.stderr)
+        return EXIT_SAFETY_STOP
     except USER_ERRORS as exc:
         print(f"rcm-cosim {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_ERROR

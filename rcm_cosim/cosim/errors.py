@@ -80,12 +80,16 @@ class Terminated(Exception):
         Instance name of the FMU that asked.
     time : float
         Simulation time at which it asked [s].
+    log : tuple of str
+        Lines the FMU logged before it asked (most recent last): why it ended the run, when it says.
     """
 
-    def __init__(self, message: str, *, component: str | None = None, time: float | None = None):
+    def __init__(self, message: str, *, component: str | None = None, time: float | None = None,
+                 log: Sequence[str] = ()):
         super().__init__(message)
         self.component = component
         self.time = time
+        self.log = tuple(log)
 
 
 def close_matches(name: str, candidates: Iterable[str], n: int = 5) -> str:

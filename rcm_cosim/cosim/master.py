@@ -314,7 +314,8 @@ class Master:
         -------
         Recording
             ``meta`` holds the grid, wall time, FMU identification, the system and, after an early
-            end, ``terminated``: ``{"component", "time", "last_row_time"}``.
+            end, ``terminated``: ``{"component", "time", "message", "last_row_time", "log"}`` (``log``: the
+            FMU's last log lines before it asked).
 
         Raises
         ------
@@ -512,6 +513,7 @@ class _Run:
             "time": exc.time if exc.time is not None else t,
             "message": str(exc),
             "last_row_time": self.rec.last_time if rows else None,
+            "log": list(getattr(exc, "log", ()))[-20:],  # the FMU's last lines: why it asked
         }
 
     def abort(self) -> None:

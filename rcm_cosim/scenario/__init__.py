@@ -6,11 +6,11 @@ applies ``--set``-style overrides; ``packaged()`` lists the files in ``packaged/
 definition of every field (type, default, bounds, unit), which the controller FMU's parameters also use.
 """
 
-from rcm_cosim.scenario.loader import (CONTROLLERS, DISTURBANCES, SCHEMA, ControllerConfig, Disturbance,
-                                       Scenario, ScenarioError, check_geometry, from_table, load, lwr_parameters,
-                                       packaged, replace)
+from rcm_cosim.scenario.loader import (ARM_FMUS, CONTROLLERS, DISTURBANCES, PROFILES, SCHEMA, ControllerConfig,
+                                       Disturbance, Plant, Scenario, ScenarioError, arm_parameters, check_geometry,
+                                       from_table, load, lwr_parameters, packaged, plant_link_set, replace)
 from rcm_cosim.scenario.schema import FMU_OWNERS, fmu_owner
 
-__all__ = ["CONTROLLERS", "DISTURBANCES", "FMU_OWNERS", "SCHEMA", "ControllerConfig", "Disturbance", "Scenario",
-           "ScenarioError", "check_geometry", "fmu_owner", "from_table", "load", "lwr_parameters", "packaged",
-           "replace"]
+__all__ = ["ARM_FMUS", "CONTROLLERS", "DISTURBANCES", "FMU_OWNERS", "PROFILES", "SCHEMA", "ControllerConfig",
+           "Disturbance", "Plant", "Scenario", "ScenarioError", "arm_parameters", "check_geometry", "fmu_owner",
+           "from_table", "load", "lwr_parameters", "packaged", "plant_link_set", "replace"]

@@ -24,6 +24,12 @@ Sections
                   (N m/rad), friction_scale: the joint servo and friction, which the FMU and the
                   servo feedforward share; ``[robot.fmu]``: parameter values passed to the LWR4plus FMU
                   by variable name
+``[plant]``       profile: the arm plant, ``lwr4plus`` (the realistic arm, FMU LWR4plusElastic; the default) or
+                  ``ideal`` (the rigid twin of the controller's model, FMU LWR4plus); for lwr4plus: seed and
+                  noise (the sensors), command_latency and measurement_latency (FRI samples), mass_scale and
+                  mismatch_seed (the seeded perturbation of the plant's link set; the controller's models keep
+                  the nominal table), saturate (over-speed clipped instead of the safety stop). With
+                  ``ideal`` these fields are refused (that arm has none of them)
 ``[controller]``  kind (decoupled, mpc, mpc-fuzzy), dt (sample time, s), delay (one-sample computation
                   delay), servo_feedforward (the path's joint torque through the position reference,
                   rcm_cosim.laws.feedforward; both controllers), ``[controller.mpc]`` (with command: paper or
@@ -47,12 +53,13 @@ from pathlib import Path
 
 import numpy as np
 
-from rcm_cosim.model import geometry
+from rcm_cosim.model import geometry, lwr4plus
 from rcm_cosim.model.trajectory import Trajectory, path
-from rcm_cosim.scenario.schema import CONTROLLERS, DISTURBANCES, SCHEMA, ScenarioError, validate
+from rcm_cosim.scenario.schema import ARM_FMUS, CONTROLLERS, DISTURBANCES, PROFILES, SCHEMA, ScenarioError, validate
 
-__all__ = ["CONTROLLERS", "DISTURBANCES", "SCHEMA", "ControllerConfig", "Disturbance", "Scenario",
-           "ScenarioError", "check_geometry", "from_table", "load", "lwr_parameters", "packaged", "replace"]
+__all__ = ["ARM_FMUS", "CONTROLLERS", "DISTURBANCES", "PROFILES", "SCHEMA", "ControllerConfig", "Disturbance",
+           "Plant", "Scenario", "ScenarioError", "arm_parameters", "check_geometry", "from_table", "load",
+           "lwr_parameters", "packaged", "plant_link_set", "replace"]
 
 #: Most path samples of the geometry check (:func:`check_geometry`).
 GEOMETRY_SAMPLES = 200_001
@@ -91,6 +98,25 @@ class Disturbance:
 
 
 @dataclass(frozen=True)
+class Plant:
+    """``[plant]``, defaults filled in (rcm_cosim.scenario.schema documents every field)."""
+
+    profile: str  # "lwr4plus" or "ideal"
+    seed: int
+    noise: bool
+    command_latency: int | None  # FRI samples; None: the FMU's default
+    measurement_latency: int | None
+    mass_scale: float
+    mismatch_seed: int
+    saturate: bool
+
+    @property
+    def arm_fmu(self) -> str:
+        """Name of the arm FMU of this profile (``LWR4plus`` or ``LWR4plusElastic``)."""
+        return ARM_FMUS[self.profile]
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A fully resolved, validated scenario (all defaults filled in)."""
 
@@ -106,6 +132,7 @@ class Scenario:
     servo_k: tuple[float, ...] | None  # N m/rad, None: the LWR4+ parameter table's
     friction_scale: float
     robot_fmu: dict
+    plant: Plant
     controller: ControllerConfig
     disturbance: Disturbance
     raw: dict  # the table as read (after `extends`), for `replace`
@@ -184,7 +211,7 @@ def from_table(table: dict, source: str = "<table>") -> Scenario:
         stop_time=run["stop_time"], step=run["step"], trajectory=traj,
         rcm_point=t["rcm"]["point"], tool_length=t["tool"]["length"],
         q_seed=t["robot"]["q_seed"], servo_k=t["robot"]["servo_k"], friction_scale=t["robot"]["friction_scale"],
-        robot_fmu=t["robot"]["fmu"],
+        robot_fmu=t["robot"]["fmu"], plant=Plant(**t["plant"]),
         controller=ControllerConfig(kind=ctl["kind"], dt=ctl["dt"], delay=ctl["delay"],
                                     servo_feedforward=ctl["servo_feedforward"], mpc=ctl["mpc"],
                                     fuzzy=ctl["fuzzy"], decoupled=ctl["decoupled"], ik=ctl["ik"]),
@@ -262,13 +289,39 @@ def _sample_times(until: float, step: float) -> np.ndarray:
 
 
 def lwr_parameters(scenario: Scenario) -> dict:
-    """The LWR4plus FMU parameter start values a scenario sets (every variable but the start
-    configuration's ``q0`` and ``q_ref``): its fields' (:data:`~rcm_cosim.scenario.schema.FMU_OWNERS`)
-    and its free-form ``[robot.fmu]``, which the loader has checked do not overlap."""
+    """The arm FMU start values a scenario's ``[robot]`` section sets, the same for either profile (every
+    variable but the start configuration's ``q0`` and ``q_ref``): its fields'
+    (:data:`~rcm_cosim.scenario.schema.FMU_OWNERS`) and its free-form ``[robot.fmu]``, which the loader has
+    checked do not overlap. :func:`arm_parameters` adds the ``[plant]`` ones."""
     start = {"tool_length": scenario.tool_length, "friction_scale": scenario.friction_scale}
     if scenario.servo_k is not None:
         start.update({f"K[{i}]": k for i, k in enumerate(scenario.servo_k, start=1)})
     start.update(scenario.robot_fmu)
+    return start
+
+
+def plant_link_set(scenario: Scenario):
+    """The plant's link set of a lwr4plus scenario: the published set ``lwr4plus.ELASTIC`` with the seeded
+    relative perturbation of ``plant.mass_scale`` and ``plant.mismatch_seed`` (none when mass_scale = 0).
+    Only the plant uses it; the controller's models (IK, feedforward, gravity) keep ``LWR4PLUS``."""
+    p = scenario.plant
+    return lwr4plus.perturbed(lwr4plus.ELASTIC, p.mass_scale, p.mismatch_seed)
+
+
+def arm_parameters(scenario: Scenario) -> dict:
+    """Every start value a scenario sets on the arm FMU of its profile (but the start configuration's
+    ``q0`` and ``q_ref``): :func:`lwr_parameters`, and for ``lwr4plus`` the ``[plant]`` fields (sensor seed
+    and noise, FRI latencies, saturation) and the plant's link set (:func:`plant_link_set`, as
+    ``lwr4plus.fmu_link_parameters`` names it). summary.json records them (``plant.values``)."""
+    start = lwr_parameters(scenario)
+    p = scenario.plant
+    if p.profile == "ideal":
+        return start
+    start.update({"seed": p.seed, "noise_on": p.noise, "saturate": p.saturate})
+    for name in ("command_latency", "measurement_latency"):
+        if getattr(p, name) is not None:
+            start[name] = getattr(p, name)
+    start.update(lwr4plus.fmu_link_parameters(plant_link_set(scenario)))
     return start
 
 

@@ -37,6 +37,9 @@ from rcm_cosim.model.trajectory import KINDS as TRAJECTORY_KINDS
 from rcm_cosim.model.trajectory import Trajectory
 
 CONTROLLERS = ("decoupled", "mpc", "mpc-fuzzy")
+#: ``plant.profile``: the arm FMU of each (rcm_cosim.app.closedloop builds the system with it).
+PROFILES = ("lwr4plus", "ideal")
+ARM_FMUS = {"ideal": "LWR4plus", "lwr4plus": "LWR4plusElastic"}
 DISTURBANCES = ("none", "paper", "organ")
 MPC_KINDS = ("mpc", "mpc-fuzzy")
 
@@ -213,12 +216,33 @@ SCHEMA = Section("", (
     Section("tool", (Field("length", "real", doc="Flange to tip", unit="m", gt=0, required=True),)),
     Section("robot", (
         Field("q_seed", "vector", size=7, doc="Start guess for the start configuration", unit="rad"),
-        Field("servo_k", "vector", size=7, doc="Joint servo stiffness per joint (absent: the LWR4+ parameter "
-              "table's); the FMU's K and the servo feedforward's model", unit="N.m/rad", gt=0),
+        Field("servo_k", "vector", size=7, doc="Joint servo stiffness per joint (absent: the arm FMU's default, "
+              "the LWR4+ parameter table's for the ideal profile, the commanded stiffness of the joint impedance "
+              "mode for lwr4plus); the FMU's K and the servo feedforward's model", unit="N.m/rad", gt=0),
         Field("friction_scale", "real", 1.0, "Multiplier of the joint viscous friction (0: none); the FMU's "
               "friction_scale and the servo feedforward's model", "1", ge=0),
-        Field("fmu", "table", doc="LWR4plus FMU start values by variable name (not those a field above "
-              "owns: FMU_OWNERS)"),
+        Field("fmu", "table", doc="Arm FMU start values by variable name, for the FMU of plant.profile (LWR4plus "
+              "or LWR4plusElastic; e.g. the commanded damping_ratio of LWR4plusElastic), not those a field owns "
+              "(FMU_OWNERS)"),
+    )),
+    Section("plant", (
+        Field("profile", "str", "lwr4plus", "Arm plant: 'lwr4plus' (the realistic arm, FMU LWR4plusElastic: elastic "
+              "joints, KUKA-style joint impedance controller, Coulomb and viscous friction, sensor noise and "
+              "quantisation, FRI latency, velocity safety stop, the plant's own link set) or 'ideal' (the rigid "
+              "twin of the controller's model, FMU LWR4plus, kept for comparison and regression)", choices=PROFILES),
+        Field("seed", "int", 1, "Seed of the sensor noise generator (FMU seed; same seed, same run)", ge=0),
+        Field("noise", "bool", True, "Sensor noise and quantisation of the measured joint positions and torques "
+              "(FMU noise_on)"),
+        Field("command_latency", "int", doc="FRI samples from the command to the joint controller (FMU "
+              "command_latency; absent: the FMU's default, 1 sample, docs/realistic-plant.md sec. 6)", ge=0),
+        Field("measurement_latency", "int", doc="FRI samples from the joint sensors to the controller (FMU "
+              "measurement_latency; absent: the FMU's default, 1 sample)", ge=0),
+        Field("mass_scale", "real", 0.0, "Relative standard deviation of the seeded perturbation of the plant's "
+              "link masses (with their first moments and inertias) and friction (0: the plant's set as "
+              "published); the controller's models keep the nominal table", "1", ge=0),
+        Field("mismatch_seed", "int", 1, "Seed of that perturbation", ge=0),
+        Field("saturate", "bool", False, "Over-speed clips the command's rate to the joint's limit instead of "
+              "the safety stop that ends the run (for studies; the real arm stops)"),
     )),
     Section("controller", (
         Field("kind", "str", "mpc-fuzzy", "Controller", choices=CONTROLLERS),
@@ -305,6 +329,10 @@ class FmuOwner:
 
 
 _ORGAN_FMU = ("paper", "organ")  # the disturbance kinds with an OrganMotion FMU
+#: The LWR4plusElastic variables that hold the plant's link set (rcm_cosim.model.lwr4plus.fmu_link_parameters).
+PLANT_SET_VARIABLES = ("link_mass", "link_com", "link_inertia", "friction_coulomb", "friction_viscous")
+_PLANT_SET = ("the plant's link set: the published LWR4+ set perturbed by plant.mass_scale and plant.mismatch_seed "
+              "(rcm_cosim.model.lwr4plus.perturbed)")
 _START = "the start configuration (solved from trajectory.origin, rcm.point and robot.q_seed)"
 
 #: Every plant FMU variable a scenario sets from its own fields or from a connection. One quantity has
@@ -319,6 +347,12 @@ FMU_OWNERS = (
     FmuOwner("robot.fmu", "qd_ref", "the controller (ctrl.qd_ref)"),
     FmuOwner("robot.fmu", "f_tip", "the tissue contact force (organ.f_contact, disturbance.kind = 'organ')",
              kinds=("organ",)),
+    FmuOwner("robot.fmu", "seed", "plant.seed", "plant.seed"),
+    FmuOwner("robot.fmu", "noise_on", "plant.noise", "plant.noise"),
+    FmuOwner("robot.fmu", "command_latency", "plant.command_latency", "plant.command_latency"),
+    FmuOwner("robot.fmu", "measurement_latency", "plant.measurement_latency", "plant.measurement_latency"),
+    FmuOwner("robot.fmu", "saturate", "plant.saturate", "plant.saturate"),
+    *(FmuOwner("robot.fmu", v, _PLANT_SET) for v in PLANT_SET_VARIABLES),
     FmuOwner("disturbance.fmu", "mode", "disturbance.kind", "disturbance.kind", kinds=_ORGAN_FMU),
     FmuOwner("disturbance.fmu", "paper_amplitude", "disturbance.amplitude", "disturbance.amplitude",
              kinds=("paper",)),
@@ -391,6 +425,7 @@ def validate(table: dict, source: str) -> dict:
         a free-form FMU table setting a variable that a field owns (:data:`FMU_OWNERS`).
     """
     out = _section(source, SCHEMA, table, "")
+    _check_plant(source, table, out)
     _check_required_by_kind(source, out)
     _check_across_fields(source, out)
     _check_fmu_tables(source, out)
@@ -469,6 +504,19 @@ def _bounds(where: str, f: Field, value, i: int) -> None:
         raise ScenarioError(f"{where} must be > {gt:g}, got {value}")
     if ge is not None and not value >= ge:
         raise ScenarioError(f"{where} must be >= {ge:g}, got {value}")
+
+
+def _check_plant(source: str, raw: dict, t: dict) -> None:
+    """The ideal arm has no sensors, FRI link, link set of its own nor safety stop: a ``[plant]`` field
+    that describes them is refused with ``profile = 'ideal'`` rather than ignored."""
+    if t["plant"]["profile"] != "ideal":
+        return
+    given = sorted(k for k in raw.get("plant", {}) if k != "profile")
+    if given:
+        names = ", ".join(f"plant.{k} = {_show(raw['plant'][k])}" for k in given)
+        raise ScenarioError(f"{source}: field(s) {names} describe the realistic arm, but plant.profile = 'ideal' "
+                            f"(the rigid twin of the controller's model) has none of them: remove them or set "
+                            f"plant.profile = 'lwr4plus'")
 
 
 def _check_required_by_kind(source: str, t: dict) -> None:

@@ -98,7 +98,8 @@ class FMU(Instance):
         self._state = "stopped"
         self.time = time
         raise Terminated(f"FMU '{self.name}' ({self.path.name}) asked to terminate the simulation at "
-                         f"t = {time!r} s ({why})", component=self.name, time=time)
+                         f"t = {time!r} s ({why})", component=self.name, time=time,
+                         log=tuple(self.log))
 
     def _fail_flag(self, t: float, what: str, status: str):
         self._state = "error"

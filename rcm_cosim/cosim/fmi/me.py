@@ -214,7 +214,8 @@ class MEModel(Instance):
         self._state = "stopped"
         self.time = t
         raise Terminated(f"FMU '{self.name}' ({self.path.name}) asked to terminate the simulation at "
-                         f"t = {t!r} s ({why})", component=self.name, time=t)
+                         f"t = {t!r} s ({why})", component=self.name, time=t,
+                         log=tuple(self.log))
 
     def _initialized(self, t0: float) -> None:
         self._event_iteration(t0)  # the initialisation mode ends in event mode
