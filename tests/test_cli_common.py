@@ -1,10 +1,12 @@
-"""Tests of rcm_cosim.cli.common: one place turns the project's errors into one line and exit status 2."""
+"""Tests of rcm_cosim.cli.common: one place turns the project's errors into one line and exit status 2
+(the arm's safety stop: 1)."""
 
 import argparse
 
 import pytest
 
-from rcm_cosim.cli.common import EPILOG, EXIT_ERROR, UsageError, run_command
+from rcm_cosim.app.closedloop import SafetyStop
+from rcm_cosim.cli.common import EPILOG, EXIT_ERROR, EXIT_SAFETY_STOP, UsageError, run_command
 from rcm_cosim.cosim import CosimError
 from rcm_cosim.errors import RcmCosimError
 
@@ -35,4 +37,15 @@ def test_a_bug_keeps_its_traceback():
 
 def test_success_passes_the_status_through():
     assert run_command(_args(lambda args: 0)) == 0
-    assert "0 done" in EPILOG and "2 user, scenario or run error" in EPILOG and "1 unexpected" in EPILOG
+    assert "0 done" in EPILOG and "2 user, scenario or run error" in EPILOG and "1 the arm's safety stop" in EPILOG
+    assert "unexpected failure" in EPILOG
+
+
+def test_the_arms_safety_stop_is_one_line_and_status_1(capsys):
+    msg = "the arm stopped the run: safety stop: joint 4 at 2.31 rad/s exceeds its limit 2.23 rad/s at t = 1.2 s"
+
+    def stop(args):
+        raise SafetyStop(msg, component="lwr", time=1.2)
+
+    assert run_command(_args(stop)) == EXIT_SAFETY_STOP == 1
+    assert capsys.readouterr().err == f"rcm-cosim demo: safety stop: {msg}\n"

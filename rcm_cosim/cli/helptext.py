@@ -29,6 +29,7 @@ EXAMPLES = {
         "rcm-cosim run experiment-two-sine --set controller.servo_feedforward=false --out out/no-ff",
         "rcm-cosim run experiment-one-zigzag --set 'controller.mpc.q=[2000.0, 1700.0, 7600.0]' --out out/q",
         "rcm-cosim run experiment-two-sine --stop-time 1 --replay --out out/replay",
+        "rcm-cosim run experiment-one-sine --set plant.profile=ideal --out out/ideal   # the rigid twin",
         "rcm-cosim run fmus/LWR4plus.fmu --stop-time 0.5 --out out/lwr   # any FMU (see build-fmus)",
         "rcm-cosim run fmus/LWR4plus.fmu --model-exchange --integrator RK45 --stop-time 0.5 --out out/lwr-me",
         "rcm-cosim run system.ssp --out out/ssp              # an SSP (see export-ssp)",
