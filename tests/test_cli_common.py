@@ -42,10 +42,10 @@ def test_success_passes_the_status_through():
 
 
 def test_the_arms_safety_stop_is_one_line_and_status_1(capsys):
-    msg = "the arm stopped the run: safety stop: joint 4 at 2.31 rad/s exceeds its limit 2.23 rad/s at t = 1.2 s"
+    msg = "the arm's safety stop ended the run: joint 4 at 2.31 rad/s exceeds its limit 2.23 rad/s at t = 1.2 s"
 
     def stop(args):
         raise SafetyStop(msg, component="lwr", time=1.2)
 
     assert run_command(_args(stop)) == EXIT_SAFETY_STOP == 1
-    assert capsys.readouterr().err == f"rcm-cosim demo: safety stop: {msg}\n"
+    assert capsys.readouterr().err == f"rcm-cosim demo: {msg}\n"

@@ -2,12 +2,14 @@
 message and exit status 2."""
 
 import json
+import re
 
 import pytest
 
 from rcm_cosim.cli.main import build_parser, main
 from rcm_cosim.cosim import Recording, describe
 from rcm_cosim.cosim import master as master_mod
+from rcm_cosim.model.lwr4plus import LWR4PLUS
 from rcm_cosim.plants.build import ensure_fmus, ensure_fmus3
 from test_system import declared_toy
 
@@ -117,3 +119,28 @@ def test_jobs_must_be_at_least_one(tmp_path, capsys):
 def test_long_commands_take_quiet():
     for argv in (["table1", "--quiet"], ["report", "--quiet"], ["analyse", "--out", "x", "--quiet"]):
         assert build_parser().parse_args(argv).quiet
+
+
+def test_a_safety_stop_of_the_arm_exits_1_with_its_message_and_the_partial_signals(tmp_path, capsys):
+    """A path ten times too fast for the realistic arm (the zig-zag in 0.3 s instead of 10 s): a joint
+    passes its speed limit, the arm's safety stop ends the run."""
+    out = tmp_path / "stop"
+    status = main(["run", "experiment-one-zigzag", "--out", str(out), "--stop-time", "1", "--quiet",
+                   "--set", "trajectory.duration=0.3", "--set", "trajectory.hold=0.1"])
+    err = capsys.readouterr().err
+    assert status == 1
+    line = next(x for x in err.splitlines() if x.startswith("rcm-cosim run: "))
+    m = re.search(r"the arm's safety stop ended the run: joint (\d) at (-?[0-9.]+) rad/s exceeds its limit "
+                  r"([0-9.]+) rad/s \(\d+ deg/s\) at t = ([0-9.]+) s; signals.csv \((\d+) rows up to t = ([0-9.]+) s\) "
+                  r"kept in ", line)
+    assert m, line
+    joint, speed, limit, t_stop, rows, t_last = (int(m[1]), float(m[2]), float(m[3]), float(m[4]), int(m[5]),
+                                                 float(m[6]))
+    assert limit == pytest.approx(LWR4PLUS.links[joint - 1].qd_max, rel=1e-5) and abs(speed) > limit
+    assert "Traceback" not in err and 0.1 < t_stop < 1.0 and t_last <= t_stop < t_last + 0.001 + 1e-9
+    rec = Recording.from_csv(out / "signals.csv")
+    assert len(rec) == rows and rec.time[-1] == pytest.approx(t_last)
+    # the joint was already close to its limit in the last row recorded (true link velocity)
+    assert abs(rec[f"lwr.qd[{joint}]"][-1]) > 0.8 * limit
+    assert (out / "run_error.json").exists() and not (out / "complete.json").exists()
+    assert not (out / "summary.json").exists()

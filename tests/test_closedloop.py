@@ -149,8 +149,10 @@ def test_projection_error_inside_the_controller_is_a_cosim_error_naming_block_an
 # -- one quantity, one place: the FMU start values the closed loop sets ------------------------------
 
 _TABLES = {"lwr": "robot.fmu", "organ": "disturbance.fmu"}
+_REAL = {"plant.profile": "lwr4plus"}
 _VARIANTS = [("experiment-one-sine", {}), ("experiment-two-sine", {}), ("breathing", {}),
-             ("experiment-one-sine", {"robot.servo_k": [900.0, 900.0, 400.0, 400.0, 30.0, 30.0, 30.0]})]
+             ("experiment-one-sine", {"robot.servo_k": [900.0, 900.0, 400.0, 400.0, 30.0, 30.0, 30.0]}),
+             ("breathing", _REAL), ("experiment-two-sine", {**_REAL, "plant.mass_scale": 0.1})]
 
 
 def _built(name, over):
@@ -160,7 +162,8 @@ def _built(name, over):
     return s, system
 
 
-@pytest.mark.parametrize("name,over", _VARIANTS, ids=["none", "paper", "organ", "servo_k"])
+@pytest.mark.parametrize("name,over", _VARIANTS, ids=["none", "paper", "organ", "servo_k", "lwr4plus",
+                                                       "lwr4plus-mismatch"])
 def test_every_fmu_start_value_the_loop_sets_has_its_owner_in_the_table(name, over):
     s, system = _built(name, over)
     free = {"lwr": s.robot_fmu, "organ": s.disturbance.fmu}
@@ -185,21 +188,24 @@ def test_every_owner_row_is_used_by_the_loop():
     assert {(o.table, o.variable) for o in scenario.FMU_OWNERS} <= used
 
 
+@pytest.mark.parametrize("profile", ["ideal", "lwr4plus"])
 @pytest.mark.parametrize("name", sorted(scenario.packaged()), ids=str)
-def test_packaged_start_values_are_the_fmu_defaults_beyond_the_old_ones(name):
-    # the scenario now sets friction_scale (and K with robot.servo_k): for the packaged scenarios these
-    # are the FMU's own start values (its model description), so the runs are unchanged
-    s, system = _built(name, {})
+def test_packaged_start_values_are_the_fmu_defaults_beyond_the_old_ones(name, profile):
+    # the scenario now sets friction_scale (and K with robot.servo_k), and for the realistic arm every
+    # [plant] value and the plant's link set: for the packaged scenarios these are the FMU's own start
+    # values (its model description, compiled from the same parameter table), so the runs are unchanged
+    s, system = _built(name, {"plant.profile": profile})
     spec = system.fmus["lwr"]
-    md = {v.name: v.start for v in fmpy.read_model_description(str(spec.path)).modelVariables}
+    md = {v.name: v for v in fmpy.read_model_description(str(spec.path)).modelVariables}
     for var, value in spec.start.items():
         if var != "tool_length" and not var.startswith(("q0[", "q_ref[")) and var not in s.robot_fmu:
-            assert float(md[var]) == pytest.approx(value, rel=1e-15), var
+            assert closedloop._start_value(md[var]) == pytest.approx(value, rel=1e-15), var
 
 
+@pytest.mark.parametrize("profile", ["ideal", "lwr4plus"])
 @pytest.mark.parametrize("name", sorted(scenario.packaged()), ids=str)
-def test_every_packaged_scenario_runs(name):
-    r = closedloop.simulate(short(name, 0.3), progress=False)
+def test_every_packaged_scenario_runs(name, profile):
+    r = closedloop.simulate(short(name, 0.3, **{"plant.profile": profile}), progress=False)
     assert np.all(np.isfinite(r.e_traj)) and r.metrics.rmse_rcm_mm < 1.0
 
 
@@ -262,7 +268,94 @@ def test_an_arm_that_ends_the_run_is_a_safety_stop_with_the_fmus_message(tmp_pat
     with pytest.raises(closedloop.SafetyStop) as err:
         closedloop._raise_safety_stop(rec, tmp_path)
     e = err.value
-    assert line in str(e) and "signals.csv (1 rows up to t = 0.0 s) kept" in str(e)
+    assert str(e).startswith("the arm's safety stop ended the run: joint 4 at 2.31 rad/s exceeds its limit 2.23 "
+                             "rad/s (128 deg/s) at t = 1.234 s; signals.csv (1 rows up to t = 0.0 s) kept in ")
     assert e.time == 1.234 and e.component == "lwr" and e.partial_dir == tmp_path
     rec.meta["terminated"]["component"] = "organ"  # another FMU ending the run early is a normal end
     closedloop._raise_safety_stop(rec, tmp_path)
+
+
+def _capture_controller_inputs(monkeypatch):
+    """Record the joint angles the MPC block is given at each of its samples: {t: q}."""
+    seen = {}
+    compute = MPCFuzzyController.compute
+
+    def spy(self, t, inputs):
+        seen[round(t, 9)] = np.array([inputs[f"q[{i}]"] for i in range(1, 8)])
+        return compute(self, t, inputs)
+
+    monkeypatch.setattr(MPCFuzzyController, "compute", spy)
+    return seen
+
+
+def test_the_controller_sees_the_measured_joints_and_the_metrics_the_true_tool(monkeypatch):
+    s = short("experiment-one-sine", 0.6, **_REAL)
+    system, _ = closedloop.build_system(s)
+    dst = {c.dst.partition("[")[0]: c.src.partition("[")[0] for c in system.connections}
+    assert dst["ctrl.q"] == "lwr.q_msr" and "ctrl.p_tip" not in dst and "ctrl.u_tool" not in dst
+    seen = _capture_controller_inputs(monkeypatch)
+    r = closedloop.simulate(s, progress=False)
+    rec = r.recording
+    rows = {round(t, 9): k for k, t in enumerate(rec.time)}
+    q_msr, q_true = rec.vector("lwr.q_msr", 7), rec.vector("lwr.q", 7)
+    assert len(seen) > 500
+    for t, q in seen.items():
+        assert np.array_equal(q, q_msr[rows[t]])  # exactly what the FRI reported at that time
+    k = [rows[t] for t in seen]
+    diff = np.abs(q_msr[k] - q_true[k])
+    assert diff.max() > 1e-6 and np.count_nonzero(diff) > 0.9 * diff.size  # noise, quantisation, latency
+    # the metrics use the FMU's true tool, not the controller's view of it
+    e_traj, _ = closedloop.errors(rec.vector("lwr.p_tip", 3), rec.vector("lwr.u_tool", 3),
+                                  rec.vector("ref.p_des", 3), rec.vector("ref.p_rcm", 3))
+    assert np.array_equal(e_traj, r.e_traj)
+
+
+def test_same_seed_same_run_bit_for_bit_and_another_seed_another_run():
+    s = short("breathing", 0.5, **_REAL, **{"plant.seed": 7})
+    a, b = (closedloop.simulate(s, progress=False).recording for _ in range(2))
+    c = closedloop.simulate(scenario.replace(s, **{"plant.seed": 8}), progress=False).recording
+    for name in a.names:
+        assert np.array_equal(a[name], b[name]), name
+    assert not np.array_equal(a.vector("lwr.q_msr", 7), c.vector("lwr.q_msr", 7))
+    quiet = closedloop.simulate(scenario.replace(s, **{"plant.noise": False}), progress=False).recording
+    assert not np.array_equal(a.vector("lwr.q_msr", 7), quiet.vector("lwr.q_msr", 7))
+
+
+def test_mismatch_changes_the_plant_and_leaves_the_controllers_model_unchanged():
+    from rcm_cosim.model import lwr4plus, robot as robot_mod
+
+    s0 = short("experiment-one-sine", 0.3, **_REAL)
+    s1 = scenario.replace(s0, **{"plant.mass_scale": 0.2, "plant.mismatch_seed": 5})
+    (sys0, q0), (sys1, _) = closedloop.build_system(s0), closedloop.build_system(s1, q_start=None)
+    st0, st1 = sys0.fmus["lwr"].start, sys1.fmus["lwr"].start
+    plant = lwr4plus.perturbed(lwr4plus.ELASTIC, 0.2, 5)
+    for i, link in enumerate(plant.links, start=1):
+        assert st1[f"link_mass[{i}]"] == link.mass and st0[f"link_mass[{i}]"] == lwr4plus.ELASTIC.links[i - 1].mass
+        assert st1[f"friction_viscous[{i}]"] == link.friction_viscous
+    assert max(abs(st1[f"link_mass[{i}]"] / st0[f"link_mass[{i}]"] - 1) for i in range(1, 8)) > 0.05
+    # the controller: the same nominal Pinocchio model (LWR4PLUS), the same servo model, the same start
+    nominal = robot_mod.load(s0.tool_length).model
+    c0, c1 = sys0.blocks["ctrl"], sys1.blocks["ctrl"]
+    for c in (c0, c1):
+        for a, b in zip(c.robot.model.inertias, nominal.inertias):
+            assert np.array_equal(a.toDynamicParameters(), b.toDynamicParameters())
+    assert np.array_equal(c0.servo.K, c1.servo.K) and np.array_equal(c0.servo.viscous, c1.servo.viscous)
+    assert np.array_equal(c0.q_start, c1.q_start)
+    assert np.array_equal(c0.servo.K, lwr4plus.ELASTIC.column("commanded_stiffness"))  # what the arm is given
+
+
+def test_summary_records_the_realistic_plant(tmp_path):
+    s = short("experiment-one-zigzag", 0.2, **_REAL, **{"plant.seed": 3, "plant.mass_scale": 0.1})
+    r = closedloop.simulate(s, out_dir=tmp_path, progress=False)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    plant = summary["plant"]
+    assert (plant["profile"], plant["fmu"], plant["seed"], plant["mass_scale"]) == ("lwr4plus", "LWR4plusElastic", 3,
+                                                                                   0.1)
+    start = plant["start_values"]
+    assert start["seed"] == 3 and start["noise_on"] is True and start["saturate"] is False
+    assert start["command_latency"] == 1 and start["measurement_latency"] == 1
+    assert start["link_mass[3]"] == scenario.plant_link_set(s).links[2].mass and start["q0[1]"] == r.q_start[0]
+    md = fmpy.read_model_description(str(ensure_fmus()["LWR4plusElastic"])).modelVariables
+    assert set(plant["values"]) == {v.name for v in md if v.causality == "parameter"}
+    assert all(plant["values"][k] == v for k, v in start.items())
+    assert summary["versions"]["fmus"]["LWR4plusElastic"]["guid"]

@@ -11,6 +11,7 @@ from rcm_cosim import plants, scenario
 from rcm_cosim.laws.decoupled import DecoupledGains
 from rcm_cosim.laws.fuzzy import FuzzyParams
 from rcm_cosim.laws.mpc import MPCParams
+from rcm_cosim.model import lwr4plus
 from rcm_cosim.model.ik import IKParams
 from rcm_cosim.model.trajectory import Trajectory
 from rcm_cosim.scenario import ScenarioError, schema
@@ -163,7 +164,7 @@ def _plant_rows(model):
 
 
 # the arm's table holds the variables of both arm FMUs (plant.profile picks one)
-_PLANTS = {"robot.fmu": _plant_rows("LWR4plus"),  # TMP
+_PLANTS = {"robot.fmu": _plant_rows("LWR4plusElastic") | _plant_rows("LWR4plus"),
            "disturbance.fmu": _plant_rows("OrganMotion")}
 _ARRAYS = {name for rows in _PLANTS.values() for name, row in rows.items() if row.get("size")}
 
@@ -222,7 +223,8 @@ def test_plant_defaults_are_the_realistic_arm(tmp_path):
     p = s.plant
     assert (p.profile, p.seed, p.noise, p.mass_scale, p.mismatch_seed, p.saturate) == ("lwr4plus", 1, True, 0.0, 1,
                                                                                         False)
-    assert p.command_latency is None and p.measurement_latency is None  # absent: the FMU's own default
+    assert p.command_latency == lwr4plus.ELASTIC.command_latency == 1  # docs/realistic-plant.md sec. 6
+    assert p.measurement_latency == lwr4plus.ELASTIC.measurement_latency == 1
     assert p.arm_fmu == "LWR4plusElastic" and scenario.replace(s, **{"plant.profile": "ideal"}).plant.arm_fmu == \
         "LWR4plus"
 
@@ -243,8 +245,9 @@ def test_every_packaged_scenario_runs_the_realistic_arm(name):
     ("mismatch_seed = \"a\"", "plant.mismatch_seed", "expected an integer"),
     ("saturate = \"no\"", "plant.saturate", "expected true or false"),
     ("latency = 1", "plant.latency", "unknown field"),
+    ("mass_scale = 1.5", "plant.mass_scale", "must be <= 1"),
 ], ids=["profile", "command_latency", "measurement_latency", "seed", "noise", "mass_scale", "nan", "mismatch_seed",
-        "saturate", "unknown"])
+        "saturate", "unknown", "mass_scale-over-1"])
 def test_bad_plant_fields_are_refused_naming_file_field_and_value(tmp_path, extra, field, what):
     path = tmp_path / "bad.toml"
     path.write_text(BASE + f"[plant]\n{extra}\n")
@@ -276,3 +279,13 @@ def test_plant_fields_own_their_fmu_variables(tmp_path):
 def test_the_ideal_arm_gets_only_the_robot_fields(tmp_path):
     s, _ = load(tmp_path, '[plant]\nprofile = "ideal"\n[robot]\nfriction_scale = 0.5\n')
     assert scenario.arm_parameters(s) == scenario.lwr_parameters(s) == {"tool_length": 0.35, "friction_scale": 0.5}
+
+
+def test_commanded_stiffness_is_checked_against_the_kuka_range_with_the_realistic_arm(tmp_path):
+    lo, hi = lwr4plus.ELASTIC.stiffness_range
+    with pytest.raises(ScenarioError, match=r"s.toml: field 'robot.servo_k\[3\]' = 6000 N.m/rad \(joint 4\) is "
+                                            r"outside the commanded stiffness .* \[0.01, 5000\]"):
+        load(tmp_path, "[robot]\nservo_k = [900, 900, 400, 6000, 30, 30, 30]\n")
+    # the ideal arm's servo is not the KUKA interface: its range does not apply
+    s, _ = load(tmp_path, '[plant]\nprofile = "ideal"\n[robot]\nservo_k = [9000, 900, 400, 400, 30, 30, 30]\n')
+    assert s.servo_k[0] == 9000 and (lo, hi) == (0.01, 5000)

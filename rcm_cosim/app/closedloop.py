@@ -56,7 +56,7 @@ from rcm_cosim.cosim.system import System
 from rcm_cosim.laws.decoupled import DecoupledGains
 from rcm_cosim.laws.feedforward import servo_model
 from rcm_cosim.plants.build import ensure_fmus
-from rcm_cosim.model.lwr4plus import LWR4PLUS
+from rcm_cosim.model.lwr4plus import ELASTIC, LWR4PLUS
 from rcm_cosim.app.metrics import Metrics, RunningErrors, errors, summarise
 from rcm_cosim.app.outdir import write_atomic
 from rcm_cosim.cosim.errors import CosimError
@@ -133,15 +133,14 @@ def check_reachable(scenario: Scenario, robot, q_start, samples: int = 60) -> No
             raise ScenarioError(f"{where} is not reachable through the RCM point {fmt(p_rcm)} m: {exc}") from None
 
 
-def make_controller(scenario: Scenario, robot, q_start, fmus: dict | None = None):
-    """The scenario's controller block (named "ctrl"), started at `q_start` (rad); ``fmus`` (name -> path)
-    only to read the realistic arm's default commanded stiffness (:func:`commanded_stiffness`)."""
+def make_controller(scenario: Scenario, robot, q_start):
+    """The scenario's controller block (named "ctrl"), started at `q_start` (rad)."""
     c = scenario.controller
     ref = reference_of(scenario)
     moving = scenario.disturbance.kind == "organ"
     where = f"{scenario.source}: field 'controller"
     # the servo the feedforward models is the FMU's: both from robot.servo_k and robot.friction_scale
-    servo = (servo_model(K=commanded_stiffness(scenario, fmus), friction_scale=scenario.friction_scale)
+    servo = (servo_model(K=commanded_stiffness(scenario), friction_scale=scenario.friction_scale)
              if c.servo_feedforward else None)
     if c.kind == "decoupled":
         try:
@@ -172,16 +171,14 @@ def _pose_from_joints(scenario: Scenario) -> bool:
     return scenario.plant.profile != "ideal"
 
 
-def commanded_stiffness(scenario: Scenario, fmus: dict | None = None):
+def commanded_stiffness(scenario: Scenario):
     """The joint stiffness the arm FMU works with (N m/rad, 7 values), which the servo feedforward's model
     takes: ``robot.servo_k``; absent, None for the ideal arm (the parameter table's servo_k, which is the
-    LWR4plus FMU's default) and the LWR4plusElastic FMU's default commanded stiffness for lwr4plus (read
-    from its model description: one home, the parameter table it is compiled from)."""
+    LWR4plus FMU's default) and for lwr4plus the default commanded stiffness of the joint impedance mode
+    (``lwr4plus.ELASTIC``, which LWR4plusElastic is compiled from)."""
     if scenario.servo_k is not None or scenario.plant.profile == "ideal":
         return scenario.servo_k
-    fmus = ensure_fmus() if fmus is None else fmus
-    start = fmu_parameters(fmus[scenario.plant.arm_fmu])
-    return tuple(float(start[f"K[{i}]"]) for i in range(1, 8))
+    return tuple(float(k) for k in ELASTIC.column("commanded_stiffness"))
 
 
 def fmu_parameters(path) -> dict:
@@ -232,7 +229,7 @@ def build_system(scenario: Scenario, fmus: dict | None = None, robot=None, q_sta
     kind = scenario.disturbance.kind
     if kind != "none":
         sysm.add_fmu("organ", fmus["OrganMotion"], _organ_start(scenario))
-    ctrl = sysm.add_block(make_controller(scenario, robot, q_start, fmus))
+    ctrl = sysm.add_block(make_controller(scenario, robot, q_start))
     sysm.add_block(ReferenceBlock("ref", scenario.step, reference_of(scenario), moving=kind == "organ"))
     ideal = scenario.plant.profile == "ideal"
     sysm.connect("lwr.q" if ideal else "lwr.q_msr", "ctrl.q")  # the realistic arm: what the FRI reports
@@ -291,11 +288,12 @@ def _raise_safety_stop(rec: Recording, out_dir: Path | None) -> None:
     term = rec.meta.get("terminated")
     if not term or term["component"] != "lwr":
         return
-    said = [line for line in term.get("log", ()) if "safety stop" in line]
-    what = said[-1] if said else term["message"]
+    said = [line for line in term.get("log", ()) if "safety stop: " in line]
+    # the FMU's own words (joint, speed, limit, time), without the logger's prefixes
+    what = said[-1].split("safety stop: ", 1)[1] if said else term["message"]
     rows = f"{len(rec)} rows up to t = {term['last_row_time']!r} s"
     where = f"; signals.csv ({rows}) kept in {out_dir}" if out_dir is not None else f" ({rows} recorded)"
-    exc = SafetyStop(f"the arm stopped the run: {what}{where}", component="lwr", time=term["time"],
+    exc = SafetyStop(f"the arm's safety stop ended the run: {what}{where}", component="lwr", time=term["time"],
                      log=tuple(term.get("log", ())))
     exc.partial_dir = out_dir
     raise exc

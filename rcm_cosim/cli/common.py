@@ -65,7 +65,7 @@ def run_command(args: argparse.Namespace) -> int:
         with stop_on_signals():
             return args.func(args)
     except SafetyStop as exc:
-        print(f"rcm-cosim {args.command}: safety stop: {exc}", file=sys.stderr)
+        print(f"rcm-cosim {args.command}: {exc}", file=sys.stderr)
         return EXIT_SAFETY_STOP
     except USER_ERRORS as exc:
         print(f"rcm-cosim {args.command}: error: {exc}", file=sys.stderr)

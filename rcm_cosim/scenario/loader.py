@@ -104,8 +104,8 @@ class Plant:
     profile: str  # "lwr4plus" or "ideal"
     seed: int
     noise: bool
-    command_latency: int | None  # FRI samples; None: the FMU's default
-    measurement_latency: int | None
+    command_latency: int  # FRI samples
+    measurement_latency: int
     mass_scale: float
     mismatch_seed: int
     saturate: bool
@@ -317,10 +317,8 @@ def arm_parameters(scenario: Scenario) -> dict:
     p = scenario.plant
     if p.profile == "ideal":
         return start
-    start.update({"seed": p.seed, "noise_on": p.noise, "saturate": p.saturate})
-    for name in ("command_latency", "measurement_latency"):
-        if getattr(p, name) is not None:
-            start[name] = getattr(p, name)
+    start.update({"seed": p.seed, "noise_on": p.noise, "saturate": p.saturate, "command_latency": p.command_latency,
+                  "measurement_latency": p.measurement_latency})
     start.update(lwr4plus.fmu_link_parameters(plant_link_set(scenario)))
     return start
 

@@ -33,6 +33,7 @@ from rcm_cosim.laws.decoupled import DecoupledGains
 from rcm_cosim.laws.fuzzy import FuzzyParams
 from rcm_cosim.laws.mpc import MPCParams
 from rcm_cosim.model.ik import IKParams
+from rcm_cosim.model.lwr4plus import ELASTIC
 from rcm_cosim.model.trajectory import KINDS as TRAJECTORY_KINDS
 from rcm_cosim.model.trajectory import Trajectory
 
@@ -233,13 +234,13 @@ SCHEMA = Section("", (
         Field("seed", "int", 1, "Seed of the sensor noise generator (FMU seed; same seed, same run)", ge=0),
         Field("noise", "bool", True, "Sensor noise and quantisation of the measured joint positions and torques "
               "(FMU noise_on)"),
-        Field("command_latency", "int", doc="FRI samples from the command to the joint controller (FMU "
-              "command_latency; absent: the FMU's default, 1 sample, docs/realistic-plant.md sec. 6)", ge=0),
-        Field("measurement_latency", "int", doc="FRI samples from the joint sensors to the controller (FMU "
-              "measurement_latency; absent: the FMU's default, 1 sample)", ge=0),
-        Field("mass_scale", "real", 0.0, "Relative standard deviation of the seeded perturbation of the plant's "
-              "link masses (with their first moments and inertias) and friction (0: the plant's set as "
-              "published); the controller's models keep the nominal table", "1", ge=0),
+        Field("command_latency", "int", ELASTIC.command_latency, "FRI samples from the command to the joint "
+              "controller (FMU command_latency; docs/realistic-plant.md sec. 6: an assumption, 1-3 ms)", ge=0),
+        Field("measurement_latency", "int", ELASTIC.measurement_latency, "FRI samples from the joint sensors "
+              "to the controller (FMU measurement_latency; an assumption, 0-2 ms)", ge=0),
+        Field("mass_scale", "real", 0.0, "Relative standard deviation (at most 1) of the seeded perturbation of "
+              "the plant's link masses (with their first moments and inertias) and friction (0: the plant's "
+              "set as published); the controller's models keep the nominal table", "1", ge=0),
         Field("mismatch_seed", "int", 1, "Seed of that perturbation", ge=0),
         Field("saturate", "bool", False, "Over-speed clips the command's rate to the joint's limit instead of "
               "the safety stop that ends the run (for studies; the real arm stops)"),
@@ -510,6 +511,7 @@ def _check_plant(source: str, raw: dict, t: dict) -> None:
     """The ideal arm has no sensors, FRI link, link set of its own nor safety stop: a ``[plant]`` field
     that describes them is refused with ``profile = 'ideal'`` rather than ignored."""
     if t["plant"]["profile"] != "ideal":
+        _check_realistic(source, t)
         return
     given = sorted(k for k in raw.get("plant", {}) if k != "profile")
     if given:
@@ -517,6 +519,21 @@ def _check_plant(source: str, raw: dict, t: dict) -> None:
         raise ScenarioError(f"{source}: field(s) {names} describe the realistic arm, but plant.profile = 'ideal' "
                             f"(the rigid twin of the controller's model) has none of them: remove them or set "
                             f"plant.profile = 'lwr4plus'")
+
+
+def _check_realistic(source: str, t: dict) -> None:
+    """What the realistic arm accepts: a perturbation of at most 100 % and a commanded stiffness in the
+    range of the KUKA interface (ELASTIC.stiffness_range, docs/realistic-plant.md sec. 5)."""
+    scale = t["plant"]["mass_scale"]
+    if scale > 1.0:
+        raise ScenarioError(f"{source}: field 'plant.mass_scale' must be <= 1 (a relative standard deviation), "
+                            f"got {scale}")
+    lo, hi = ELASTIC.stiffness_range
+    for j, k in enumerate(t["robot"]["servo_k"] or (), start=1):
+        if not lo <= k <= hi:
+            raise ScenarioError(f"{source}: field 'robot.servo_k[{j - 1}]' = {k:g} N.m/rad (joint {j}) is outside "
+                                f"the commanded stiffness the LWR4+ joint impedance mode accepts, [{lo:g}, {hi:g}] "
+                                f"N.m/rad (plant.profile = 'lwr4plus')")
 
 
 def _check_required_by_kind(source: str, t: dict) -> None:
