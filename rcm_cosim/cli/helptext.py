@@ -37,8 +37,9 @@ EXAMPLES = {
         "rcm-cosim replay out/replay",
     ],
     "table1": [
-        "rcm-cosim table1 --out out/table1                  # about 5 minutes with 2 jobs",
-        "rcm-cosim table1 --stop-time 0.3 --no-extras --out out/table1-quick",
+        "rcm-cosim table1 --out out/table1                  # TIME with 2 jobs",
+        "rcm-cosim table1 --stop-time 0.3 --no-extras --seeds 2 --out out/table1-quick",
+        "rcm-cosim table1 --stop-time 0.3 --extras paper-mpc-cost --seeds 2 --mass-scale 0.05 --out out/table1-cost",
     ],
     "report": [
         "rcm-cosim report --out reports                     # about 10 minutes",

@@ -8,6 +8,7 @@ exit status (see :mod:`rcm_cosim.cli.common`).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import tomllib
 from pathlib import Path
@@ -151,18 +152,58 @@ def _run_fmu(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def cmd_table1(args: argparse.Namespace) -> int:
-    """Run the eight cases of the paper's Table 1 and write table1.md, table1.json and figures."""
+def _check_table1_args(args) -> None:
+    """The table1 options argparse cannot check, as one-line usage errors."""
     if args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
-    with RunFolder(args.out), ProgressBar("table1", quiet=args.quiet, unit="step") as bar:
-        table, _ = table1.run(args.out, stop_time=args.stop_time, jobs=args.jobs, extras=not args.no_extras,
-                              on_progress=bar)
+    for opt, value in (("--seeds", args.seeds), ("--extra-seeds", args.extra_seeds)):
+        if value is not None and value < 1:
+            raise UsageError(f"{opt} must be >= 1 (the realistic plant's noise and mismatch draws per case), "
+                             f"got {value}")
+    if args.mass_scale is not None and not (math.isfinite(args.mass_scale) and args.mass_scale >= 0):
+        raise UsageError(f"--mass-scale must be a finite number >= 0 (relative std of the plant's mismatch), "
+                         f"got {args.mass_scale:g}")
+    if args.no_extras and args.extras is not None:
+        raise UsageError("--no-extras and --extras: give one of them")
+
+
+def _table1_line(rows) -> str:
+    """One case's line: its RMSEs on each plant (mean ± std on the realistic one) and the paper's."""
+    def value(r, metric):
+        if getattr(r, metric) is None:
+            return f"{r.plant} failed"
+        std = getattr(r, f"{metric}_std")
+        return f"{r.plant} {getattr(r, metric):.3f}" + ("" if std is None else f" ± {std:.3f}")
+
+    r0 = rows[0]
+    return (f"{r0.experiment:>3} {r0.trajectory:<6} {r0.controller:<11} traj "
+            + ", ".join(value(r, "rmse_traj_mm") for r in rows) + f" (paper {r0.paper_rmse_traj_mm:.2f})  rcm "
+            + ", ".join(value(r, "rmse_rcm_mm") for r in rows) + f" (paper {r0.paper_rmse_rcm_mm:.2f}) mm")
+
+
+def cmd_table1(args: argparse.Namespace) -> int:
+    """Run the cases of the paper's Table 1 on both plants and write table1.md, table1.json and figures."""
+    _check_table1_args(args)
+    extras = False if args.no_extras else (True if args.extras is None else args.extras)
+    with RunFolder(args.out), ProgressBar("table1", quiet=args.quiet, unit="run") as bar:
+        table, _ = table1.run(args.out, stop_time=args.stop_time, jobs=args.jobs, extras=extras,
+                              on_progress=bar, seeds=args.seeds, extra_seeds=args.extra_seeds,
+                              mass_scale=args.mass_scale, plants=args.plants, keep_signals=args.keep_signals)
+    cases: dict = {}
     for r in table.rows:
-        print(f"{r.experiment:>3} {r.trajectory:<6} {r.controller:<11} traj {r.rmse_traj_mm:.3f} "
-              f"(paper {r.paper_rmse_traj_mm:.2f})  rcm {r.rmse_rcm_mm:.3f} (paper {r.paper_rmse_rcm_mm:.2f}) mm")
-    held = sum(v.holds for v in table.verdicts)
-    print(f"{held} of {len(table.verdicts)} of the paper's comparisons hold; see {args.out}/table1.md")
+        cases.setdefault((r.experiment, r.trajectory, r.controller), []).append(r)
+    for rows in cases.values():
+        print(_table1_line(rows))
+    for plant in args.plants:
+        vs = [v for v in table.verdicts if v.plant == plant]
+        if vs:
+            print(f"{plant}: {sum(v.holds for v in vs)} of {len(vs)} of the paper's comparisons hold"
+                  + ("" if plant == "ideal" else " on the mean (seed by seed: "
+                     + ", ".join(f"{v.holds_in_seeds}/{v.seeds}" for v in vs) + ")"))
+    changed = table.findings
+    if changed:
+        print(f"the realistic arm changes {len(changed)} of the verdicts (a finding; see table1.md)")
+    print(f"see {args.out}/table1.md")
     return EXIT_OK
 
 
@@ -238,16 +279,35 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_parser(sub)
 
     p = sub.add_parser("table1", **subparser_kwargs(
-        "table1", "reproduce the paper's Table 1 (eight closed-loop runs)",
+        "table1", "reproduce the paper's Table 1 (eight cases, on the ideal and the realistic plant)",
         "Run the eight cases of the paper's Table 1 (experiment one: decoupled baseline against MPC; experiment "
-        "two: MPC without and with the fuzzy compensator; zig-zag and sine paths), and by default the extra "
-        "runs that show where the differences come from; write table1.md, table1.json (measured beside the "
-        "paper's values, the paper's claims checked) and figures. A progress bar counts the finished runs."))
+        "two: MPC without and with the fuzzy compensator; zig-zag and sine paths) on the ideal plant (once: it "
+        "is deterministic) and on the realistic arm (plant.profile = lwr4plus) over --seeds noise and mismatch "
+        "draws, and by default the extra runs that show where the differences come from (among them the "
+        "paper's own MPC cost, controller.mpc.feedforward = false); write table1.md, table1.json (measured "
+        "beside the paper's values, mean and sample std over the seeds, the paper's claims checked on both "
+        "plants) and figures. A progress bar counts the finished runs."))
     p.add_argument("--out", default="out/table1", help="output folder (default: out/table1)")
     p.add_argument("--stop-time", type=float, default=None, help="shorten every run (s), for a quick look")
     p.add_argument("--jobs", type=int, default=2, help="parallel runs, at least 1 (default 2)")
+    p.add_argument("--seeds", type=int, default=table1.DEFAULT_SEEDS, metavar="N",
+                   help="runs of each case on the realistic plant, at least 1: seed i draws its sensor noise "
+                        f"(plant.seed) and its model mismatch (plant.mismatch_seed) (default {table1.DEFAULT_SEEDS})")
+    p.add_argument("--extra-seeds", type=int, default=None, metavar="K",
+                   help="seeds of the realistic plant for the extra runs (default: as --seeds)")
+    p.add_argument("--mass-scale", type=float, default=None, metavar="S",
+                   help="relative std of the plant's seeded mismatch of masses and friction (plant.mass_scale); "
+                        "default the scenario's, or "
+                        f"{table1.DEFAULT_MASS_SCALE:g} where it is 0 (an assumption, see table1.md)")
+    p.add_argument("--plants", nargs="+", choices=table1.PLANTS, default=list(table1.PLANTS),
+                   help="the plants to run on (default both: ideal once per case, lwr4plus per seed)")
+    p.add_argument("--extras", nargs="+", choices=table1.EXTRAS, default=None, metavar="NAME",
+                   help="only these extra runs, of: " + ", ".join(table1.EXTRAS) + " (default all)")
     p.add_argument("--no-extras", action="store_true",
-                   help="only the eight cases (not the variant without servo feedforward, nor the equal-gain runs)")
+                   help="only the eight cases (none of the variants, the equal-gain or the pivot runs)")
+    p.add_argument("--keep-signals", action="store_true",
+                   help="keep every run's signals.csv (default: the ideal runs' and the first seed's, for the "
+                        "figures; the others' summary.json holds their metrics)")
     p.add_argument("--quiet", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
     p.set_defaults(func=cmd_table1)
 

@@ -1,8 +1,10 @@
 """Table 1's files: table1.json, table1.md and the figures, from a :class:`rcm_cosim.app.table1.Table1`.
 
-:func:`write_table1` writes table1.json (the table and, if given, the controllers' margins),
-each run's ``path.png`` and ``errors.png`` (from its signals.csv), one figure per experiment and path
-with both controllers overlaid (like the paper's Figs. 8-11) and table1.md.
+:func:`write_table1` writes table1.json (the table and, if given, the controllers' margins), the
+``path.png`` and ``errors.png`` of each run that kept its signals.csv (the ideal plant's runs and the
+realistic plant's first seed), one figure per experiment, path and plant with both controllers overlaid
+(like the paper's Figs. 8-11) and table1.md, which shows both plants side by side (the realistic one as
+mean ± sample standard deviation over its seeds).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import json
 from pathlib import Path
 
 from rcm_cosim.app.metrics import errors
+from rcm_cosim.app.table1 import IDEAL, PLANTS, REALISTIC
 from rcm_cosim.cosim.recording import Recording
 from rcm_cosim.reporting import plots
 
@@ -21,7 +24,7 @@ def write_table1(table, out_dir, margins: dict | None = None) -> list:
     Parameters
     ----------
     table : rcm_cosim.app.table1.Table1
-        Its runs' signals.csv must be in their folders.
+        The signals.csv of its runs with ``figures`` set must be in their folders.
     out_dir : path-like
     margins : dict or None
         The controllers' margins (``rcm_cosim.studies.table1.margins``), stored under ``margins``.
@@ -35,11 +38,12 @@ def write_table1(table, out_dir, margins: dict | None = None) -> list:
     data = table.as_dict()
     if margins is not None:
         data["margins"] = margins
-    (out / "table1.json").write_text(json.dumps(data, indent=2) + "\n")
-    for run in table.runs:
+    (out / "table1.json").write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+    drawn = [r for r in table.runs if r.figures and r.error is None]
+    for run in drawn:
         plots.run_figures(run.out_dir, run.scenario, run.kind,
                           Recording.from_csv(run.out_dir / "signals.csv", FIGURE_SIGNALS))
-    names = experiment_figures(out, [r.case for r in table.runs if r.group == "main"])
+    names = experiment_figures(out, [r for r in drawn if r.group == "main"])
     (out / "table1.md").write_text(markdown(table, names, margins))
     return [out / "table1.md", out / "table1.json"] + [out / n for n in names]
 
@@ -48,25 +52,33 @@ def write_table1(table, out_dir, margins: dict | None = None) -> list:
 FIGURE_SIGNALS = [f"{b}[{i}]" for b in ("lwr.p_tip", "lwr.u_tool", "ref.p_des", "ref.p_rcm") for i in (1, 2, 3)]
 
 
-def experiment_figures(out: Path, cases) -> list:
-    """One figure per experiment and path, both controllers overlaid (like the paper's Figs. 8-11).
+def figure_name(experiment: str, trajectory: str, plant: str) -> str:
+    """``experiment-<exp>-<path>.png`` on the ideal plant, ``...-lwr4plus.png`` on the realistic one."""
+    return f"experiment-{experiment}-{trajectory}" + ("" if plant == IDEAL else f"-{plant}") + ".png"
 
-    Reads ``out/cases/<case>/signals.csv``; returns the file names written into ``out``.
+
+def experiment_figures(out: Path, runs) -> list:
+    """One figure per experiment, path and plant, both controllers overlaid (like the paper's Figs. 8-11).
+
+    ``runs``: :class:`rcm_cosim.app.table1.Run` of the main cases whose signals.csv is kept (one per case
+    and plant); returns the file names written into ``out``.
     """
     names = []
     groups: dict[tuple, list] = {}
-    for c in cases:
-        groups.setdefault((c.experiment, c.trajectory), []).append(c)
-    for (exp, traj), members in groups.items():
+    for r in runs:
+        groups.setdefault((r.plant, r.case.experiment, r.case.trajectory), []).append(r)
+    for (plant, exp, traj), members in groups.items():
         paths, errs, desired, timepts = {}, {}, None, None
-        for c in members:
-            rec = Recording.from_csv(out / "cases" / c.id / "signals.csv", FIGURE_SIGNALS)
-            paths[c.controller] = rec.vector("lwr.p_tip", 3)
-            errs[c.controller] = errors(rec.vector("lwr.p_tip", 3), rec.vector("lwr.u_tool", 3),
-                                        rec.vector("ref.p_des", 3), rec.vector("ref.p_rcm", 3))
+        for r in members:
+            rec = Recording.from_csv(r.out_dir / "signals.csv", FIGURE_SIGNALS)
+            paths[r.case.controller] = rec.vector("lwr.p_tip", 3)
+            errs[r.case.controller] = errors(rec.vector("lwr.p_tip", 3), rec.vector("lwr.u_tool", 3),
+                                             rec.vector("ref.p_des", 3), rec.vector("ref.p_rcm", 3))
             desired, timepts = rec.vector("ref.p_des", 3), rec.time
-        name = f"experiment-{exp}-{traj}.png"
-        plots.save(experiment_figure(f"Experiment {exp}, {traj} path", timepts, paths, errs, desired), out / name)
+        name = figure_name(exp, traj, plant)
+        where = "" if plant == IDEAL else f", plant {plant} (seed {members[0].seed})"
+        plots.save(experiment_figure(f"Experiment {exp}, {traj} path{where}", timepts, paths, errs, desired),
+                   out / name)
         names.append(name)
     return names
 
@@ -99,23 +111,94 @@ def experiment_figure(title: str, timepts, paths: dict, errs: dict, desired):
 
 # ---------------------------------------------------------------------------------------------- markdown
 
+def _num(value, digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}g}"
+
+
+def _cell(row, metric: str) -> str:
+    """A row's value as the table shows it: ``mean ± std`` (realistic plant), failed seeds named."""
+    if row is None:
+        return ""
+    if getattr(row, metric) is None:
+        return f"failed ({row.failed} of {row.seeds})" if row.failed else "-"
+    std = getattr(row, f"{metric}_std", None)
+    text = _num(getattr(row, metric)) + ("" if std is None else f" ± {std:.2g}")
+    return text + (f" ({row.failed} of {row.seeds} failed)" if row.failed else "")
+
+
+def _pair(by_plant: dict, metric: str, plants) -> str:
+    return " / ".join(_num(getattr(by_plant[p], metric)) if p in by_plant else "" for p in plants)
+
+
 def _rows_md(rows) -> list:
-    lines = ["| experiment | path | controller | RMSE traj | paper | RMSE rcm | paper | max traj | max rcm |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    """The rows with both plants side by side: per case one line, per plant its own columns."""
+    plants = [p for p in PLANTS if any(r.plant == p for r in rows)]
+    cases: dict[tuple, dict] = {}
     for r in rows:
-        lines.append(f"| {r.experiment} | {r.trajectory} | {r.controller} | {r.rmse_traj_mm:.3g} | "
-                     f"{r.paper_rmse_traj_mm:.2f} | {r.rmse_rcm_mm:.3g} | {r.paper_rmse_rcm_mm:.2f} | "
-                     f"{r.max_traj_mm:.3g} | {r.max_rcm_mm:.3g} |")
+        cases.setdefault((r.experiment, r.trajectory, r.controller), {})[r.plant] = r
+    names = " / ".join(plants)
+    head = (["experiment", "path", "controller", "RMSE traj: paper"] + [f"RMSE traj: {p}" for p in plants]
+            + ["RMSE rcm: paper"] + [f"RMSE rcm: {p}" for p in plants]
+            + [f"max traj ({names})", f"max rcm ({names})", f"peak wall force, N ({names})"])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for (exp, traj, ctl), by in cases.items():
+        first = next(iter(by.values()))
+        cells = ([exp, traj, ctl, f"{first.paper_rmse_traj_mm:.2f}"] + [_cell(by.get(p), "rmse_traj_mm") for p in plants]
+                 + [f"{first.paper_rmse_rcm_mm:.2f}"] + [_cell(by.get(p), "rmse_rcm_mm") for p in plants]
+                 + [_pair(by, "max_traj_mm", plants), _pair(by, "max_rcm_mm", plants),
+                    _pair(by, "peak_wall_force_n", plants)])
+        lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def _claim_md(v) -> str:
+    if v.plant == IDEAL:
+        mark = "holds" if v.holds else "DOES NOT HOLD"
+        return f"{v.plant}: {v.better} {_num(v.value)} vs {v.than} {_num(v.other)}: {mark}"
+    mark = "holds on the mean" if v.holds else "DOES NOT HOLD on the mean"
+    value = _num(v.value) + ("" if v.value_std is None else f" ± {v.value_std:.2g}")
+    other = _num(v.other) + ("" if v.other_std is None else f" ± {v.other_std:.2g}")
+    return (f"{v.plant}: {v.better} {value} vs {v.than} {other}: {mark}, "
+            f"in {v.holds_in_seeds} of {v.seeds} seeds")
 
 
 def _verdicts_md(verdicts) -> list:
-    lines = []
+    """One line per claim, the plants' verdicts side by side."""
+    claims: dict[tuple, list] = {}
     for v in verdicts:
-        mark = "holds" if v.holds else "DOES NOT HOLD"
-        lines.append(f"- experiment {v.experiment}, {v.trajectory}, {v.metric}: {v.better} "
-                     f"{v.value:.3g} vs {v.than} {v.other:.3g}: {mark}")
-    return lines
+        claims.setdefault((v.experiment, v.trajectory, v.metric, v.better, v.than), []).append(v)
+    return [f"- experiment {exp}, {traj}, {metric}: " + "; ".join(_claim_md(v) for v in vs)
+            for (exp, traj, metric, _, _), vs in claims.items()]
+
+
+def _findings_md(findings, verdicts) -> list:
+    if not any(v.plant == REALISTIC for v in verdicts) or not any(v.plant == IDEAL for v in verdicts):
+        return []
+    lines = ["## What the realistic arm changes", ""]
+    if not findings:
+        return lines + ["No claim's verdict differs between the ideal and the realistic plant.", ""]
+    lines += ["A finding, not something to tune away: on the realistic plant these claims' verdicts differ "
+              "from the ideal plant's.", ""]
+    for f in findings:
+        now = "holds" if f[REALISTIC] else "does not hold"
+        was = "held" if f[IDEAL] else "did not hold"
+        lines.append(f"- experiment {f['experiment']}, {f['trajectory']}, {f['metric']}: {f['better']} better "
+                     f"than {f['than']} {was} on the ideal plant and {now} on {REALISTIC} (on the mean; "
+                     f"seed by seed in {f['holds_in_seeds']} of {f['seeds']})")
+    return lines + [""]
+
+
+def _setup_md(setup: dict) -> list:
+    if REALISTIC not in setup.get("plants", ()):
+        return [f"Plants: {', '.join(setup.get('plants', [IDEAL]))}.", ""]
+    scale = setup["mass_scale"]
+    scale = f"{scale:g}" if isinstance(scale, (int, float)) else json.dumps(scale)
+    return [f"Plants: {IDEAL} (the rigid twin of the controller's model; deterministic, one run per case) and "
+            f"{REALISTIC} (the realistic arm) over {len(setup['seeds'])} seeds per case "
+            f"({len(setup['extra_seeds'])} for the extra runs); {setup['seed_meaning']}. Model mismatch: "
+            f"relative std plant.mass_scale = {scale} ({', '.join(setup['mass_scale_source'])}; the table's "
+            f"default where a scenario leaves it at 0 is {setup['default_mass_scale']:g}, an assumption "
+            "stated in rcm_cosim.app.table1). Realistic plant: " + setup["statistics"] + ".", ""]
 
 
 def markdown(table, figures: list, margins: dict | None = None) -> str:
@@ -132,13 +215,12 @@ def markdown(table, figures: list, margins: dict | None = None) -> str:
     lines = ["# Table 1: RMSE of the tip trajectory and of the RCM constraint (mm)", "",
              f"rcm-cosim {table.version}; scenarios: {', '.join(table.scenarios)} "
              "(their files hold every parameter).", ""]
-    lines += _rows_md(table.rows)
+    lines += _setup_md(table.setup) + _rows_md(table.rows)
     lines += ["", "## The paper's claims on our numbers", ""] + _verdicts_md(table.verdicts)
-    lines += ["", f"Note: {table.note}", ""]
+    lines += [""] + _findings_md(table.findings, table.verdicts)
+    lines += [f"Note: {table.note}", ""]
     for name, v in (table.variants or {}).items():
-        over = ", ".join(f"`{k} = {str(x).lower()}`" for k, x in v["overrides"].items())
-        lines += [f"## Variant {name}: the same cases with {over}", ""] + _rows_md(v["rows"])
-        lines += [""] + _verdicts_md(v["verdicts"]) + [""]
+        lines += _variant_md(name, v)
     lines += _equal_gain_md(table.equal_gain) + _pivot_md(table.pivot)
     if margins:
         lines += _margins_md(margins)
@@ -146,6 +228,17 @@ def markdown(table, figures: list, margins: dict | None = None) -> str:
     for f in figures:
         lines += [f"![{f}]({f})", ""]
     return "\n".join(lines)
+
+
+def _variant_md(name: str, v: dict) -> list:
+    over = ", ".join(f"`{k} = {str(x).lower()}`" for k, x in v["overrides"].items())
+    lines = [f"## Variant {name}: the same cases with {over}", ""]
+    if name == "paper-mpc-cost":
+        lines += ["The paper's own MPC cost (rcm_cosim.laws.mpc): it penalises the move itself rather than its "
+                  "difference from the path's rate, so the MPC lags a moving path; the feedback gains, hence the "
+                  "loop's stability, are those of the main table. Only the MPC cases run; the verdicts of "
+                  "experiment one compare them with the main table's decoupled rows (over the same seeds).", ""]
+    return lines + _rows_md(v["rows"]) + [""] + _verdicts_md(v["verdicts"]) + [""]
 
 
 def _equal_gain_md(eq) -> list:
@@ -156,10 +249,16 @@ def _equal_gain_md(eq) -> list:
              "The MPC's weights give the static gain on x, y|z and the angles (rcm_cosim.laws.mpc.axis_gain); "
              "the decoupled law has it on the tip and the RCM tasks.", ""]
     lines += _rows_md(eq["rows"]) + [""] + _verdicts_md(eq["verdicts"]) + [""]
-    diff = max(abs(v.value - v.other) for v in eq["verdicts"])
-    rel = max(abs(v.value - v.other) / max(v.value, v.other) for v in eq["verdicts"])
-    return lines + [f"Largest difference between the two controllers at equal gain: {1000 * diff:.2f} um "
-                    f"({100 * rel:.0f} % of the larger value).", ""]
+    for plant in PLANTS:
+        vs = [v for v in eq["verdicts"] if v.plant == plant and v.value is not None and v.other is not None]
+        if not vs:
+            continue
+        diff = max(abs(v.value - v.other) for v in vs)
+        rel = max(abs(v.value - v.other) / (max(v.value, v.other) or 1.0) for v in vs)
+        lines += [f"Largest difference between the two controllers at equal gain, {plant}"
+                  f"{'' if plant == IDEAL else ' (means)'}: {1000 * diff:.2f} um ({100 * rel:.0f} % of the "
+                  "larger value).", ""]
+    return lines
 
 
 def _pivot_md(pv) -> list:
@@ -169,7 +268,7 @@ def _pivot_md(pv) -> list:
              f"Scenarios {', '.join(pv['scenarios'])}: the virtual tool pivots about the RCM point and the "
              "MPC's angle channels act on the measured RCM error (rcm_cosim.blocks.mpc_fuzzy); its "
              "weights are tuned for 6 dB / 45 deg like the paper command's. The decoupled rows are the "
-             "main table's.", ""]
+             "main table's (over the same seeds).", ""]
     return lines + _rows_md(pv["rows"]) + [""] + _verdicts_md(pv["verdicts"]) + [""]
 
 
@@ -195,7 +294,7 @@ def _margins_md(mg) -> list:
 
 def _reading_md() -> list:
     return ["## How to read experiment one (our interpretation)", "",
-            "Linearised, both controllers of experiment one are the same kind of loop: per task axis an "
+            "This reading is of the ideal plant, the rigid twin of the controller's model. Linearised, both controllers of experiment one are the same kind of loop: per task axis an "
             "integrator (the MPC's virtual tool, the decoupled law's joint reference) with the path's "
             "velocity as feedforward and a static feedback gain, the MPC's preview acting only over its "
             "10 ms horizon. The equal-gain runs test this: at the same gain the two differ by the amount "

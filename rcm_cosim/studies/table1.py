@@ -19,7 +19,9 @@ from rcm_cosim.stability.baseline import gain_margins
 TITLE = "Table 1: MPC against the decoupled baseline, MPC with and without fuzzy compensation"
 
 
-def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras: bool = True, on_progress=None):
+def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras=True, on_progress=None,
+        seeds: int = table1.DEFAULT_SEEDS, extra_seeds: int | None = None, mass_scale: float | None = None,
+        plants=table1.PLANTS, keep_signals: bool = False):
     """Run the cases into ``out_dir`` and write table1.json, table1.md and the figures.
 
     Parameters
@@ -29,12 +31,16 @@ def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras: bool = T
         Shorten every run (s).
     jobs : int
         Runs in parallel (processes).
-    extras : bool
-        Also the variants, the equal-gain runs, the pivot command and the controllers' margins
-        (:func:`rcm_cosim.app.table1.run_table1`, :func:`margins`).
+    extras : bool or iterable of str
+        The extra runs (:data:`rcm_cosim.app.table1.EXTRAS`: the variants, the equal-gain runs, the
+        pivot command): True all, False none, or their names. With any, also the controllers' margins
+        (:func:`margins`).
     on_progress : callable or None
-        ``on_progress(label, done, total)`` per finished case, then for the margins and the files
+        ``on_progress(label, done, total)`` per finished run, then for the margins and the files
         (:data:`rcm_cosim.app.progress.ProgressFn`).
+    seeds, extra_seeds, mass_scale, plants, keep_signals
+        The realistic plant's seeds per main and per extra case, the mismatch size, the plants, whether
+        every run keeps signals.csv (:func:`rcm_cosim.app.table1.run_table1`).
 
     Returns
     -------
@@ -42,13 +48,15 @@ def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras: bool = T
     files : list of pathlib.Path
         table1.md, table1.json and the experiment figures.
     """
-    total = table1.run_count(extras=extras) + 2  # the runs, the margins, the files
+    total = table1.run_count(extras=extras, seeds=seeds, extra_seeds=extra_seeds, plants=plants) + 2
 
     def tell(label, done, _runs=None):
         if on_progress is not None:
             on_progress(label, done, total)
 
-    table = table1.run_table1(out_dir, stop_time=stop_time, jobs=jobs, extras=extras, on_progress=tell)
+    table = table1.run_table1(out_dir, stop_time=stop_time, jobs=jobs, extras=extras, on_progress=tell,
+                              seeds=seeds, extra_seeds=extra_seeds, mass_scale=mass_scale, plants=plants,
+                              keep_signals=keep_signals)
     tell("margins of the linearised loops", total - 2)
     m = margins() if extras else None
     tell("table1.md, table1.json and figures", total - 1)
