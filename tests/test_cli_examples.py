@@ -28,8 +28,8 @@ README = ROOT / "README.md"
 NOT_RUN = {
     "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' && .venv/bin/rcm-cosim run --out out/breathing":
         "the README's set-up: creates a venv and installs the package (its run part is the first run example)",
-    "rcm-cosim table1 --out out/table1": "about 5 minutes (every case and the extras); the --stop-time 0.3 "
-                                         "--no-extras example runs the same code on the eight cases",
+    "rcm-cosim table1 --out out/table1": "TIME (every case on both plants, 10 seeds, and the extras); the "
+                                         "--stop-time 0.3 --no-extras --seeds 2 example runs the same code",
     "rcm-cosim report --out reports": "about 10 minutes (Table 1 and the stability study)",
     ".venv/bin/rcm-cosim report --out reports": "about 10 minutes (Table 1 and the stability study)",
     "rcm-cosim report --out reports/": "about 10 minutes (Table 1 and the stability study)",

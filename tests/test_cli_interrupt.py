@@ -81,26 +81,27 @@ def test_run_interrupted_exits_with_one_line_and_the_error_record(tmp_path, sig,
 def test_table1_interrupted_keeps_every_case_marked(tmp_path):
     tmp, out = _private_tmp(tmp_path), tmp_path / "t1"
     # its own session: the signal goes to the whole group, as Ctrl-C in a terminal does
-    proc = _start(["table1", "--out", str(out), "--stop-time", "6", "--jobs", "2", "--no-extras"], tmp,
-                  start_new_session=True)
+    proc = _start(["table1", "--out", str(out), "--stop-time", "6", "--jobs", "2", "--no-extras", "--seeds", "2"],
+                  tmp, start_new_session=True)
     end = time.monotonic() + 300
-    while not list(out.glob("cases/*/summary.json")):  # interrupt once a case has finished
+    while not list(out.glob("cases/*/*/summary.json")):  # interrupt once a run has finished
         assert proc.poll() is None and time.monotonic() < end, proc.communicate()
         time.sleep(0.1)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
-    finished = sorted(p.parent.name for p in out.glob("cases/*/summary.json"))
-    assert 1 <= len(finished) < 8
+    finished = sorted(p.parent for p in out.glob("cases/*/*/summary.json"))
+    total = 8 * (1 + 2)  # each case on the ideal plant and on two seeds of the realistic one
+    assert 1 <= len(finished) < total
     assert err.strip().splitlines() == [
-        f"rcm-cosim table1: interrupted by SIGINT; {len(finished)} of 8 cases finished (kept, each with its "
+        f"rcm-cosim table1: interrupted by SIGINT; {len(finished)} of {total} runs finished (kept, each with its "
         f"summary.json); partial results in {out} (see run_error.json)"], err
-    for case in (out / "cases").iterdir():  # a case is finished (summary.json) or says why not: never a bare csv
-        if case.name in finished:
-            assert json.loads((case / "summary.json").read_text())["rmse_traj_mm"] >= 0
-            assert not (case / "run_error.json").exists()
+    for run in out.glob("cases/*/*"):  # a run is finished (summary.json) or says why not: never a bare csv
+        if run in finished:
+            assert json.loads((run / "summary.json").read_text())["rmse_traj_mm"] >= 0
+            assert not (run / "run_error.json").exists()
         else:
-            assert json.loads((case / "run_error.json").read_text())["exception"] == "Interrupted"
+            assert json.loads((run / "run_error.json").read_text())["exception"] == "Interrupted"
     assert (out / "run_error.json").exists() and not outdir.is_complete(out)
     assert list(tmp.iterdir()) == []
 

@@ -114,6 +114,28 @@ def test_jobs_must_be_at_least_one(tmp_path, capsys):
     assert not (tmp_path / "t").exists()
 
 
+@pytest.mark.parametrize("argv,message", [
+    (["--seeds", "0"], "--seeds must be >= 1 (the realistic plant's noise and mismatch draws per case), got 0"),
+    (["--seeds", "-2"], "--seeds must be >= 1 (the realistic plant's noise and mismatch draws per case), got -2"),
+    (["--extra-seeds", "0"], "--extra-seeds must be >= 1"),
+    (["--mass-scale", "-0.1"], "--mass-scale must be a finite number >= 0 (relative std of the plant's mismatch), "
+                               "got -0.1"),
+    (["--mass-scale", "nan"], "--mass-scale must be a finite number >= 0"),
+    (["--no-extras", "--extras", "pivot"], "--no-extras and --extras: give one of them"),
+], ids=["seeds-0", "seeds-negative", "extra-seeds-0", "mass-scale-negative", "mass-scale-nan", "extras-twice"])
+def test_table1_refuses_bad_seeds_and_mass_scale(tmp_path, capsys, argv, message):
+    assert main(["table1", *argv, "--out", str(tmp_path / "t")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"rcm-cosim table1: error: {message}") and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "t").exists()
+
+
+def test_table1_seeds_must_be_a_number(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:  # argparse's own message and status 2
+        main(["table1", "--seeds", "ten", "--out", str(tmp_path / "t")])
+    assert exc.value.code == 2 and "--seeds: invalid int value: 'ten'" in capsys.readouterr().err
+
+
 def test_long_commands_take_quiet():
     for argv in (["table1", "--quiet"], ["report", "--quiet"], ["analyse", "--out", "x", "--quiet"]):
         assert build_parser().parse_args(argv).quiet

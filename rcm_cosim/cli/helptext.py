@@ -39,7 +39,7 @@ EXAMPLES = {
     "table1": [
         "rcm-cosim table1 --out out/table1                  # TIME with 2 jobs",
         "rcm-cosim table1 --stop-time 0.3 --no-extras --seeds 2 --out out/table1-quick",
-        "rcm-cosim table1 --stop-time 0.3 --extras paper-mpc-cost --seeds 2 --mass-scale 0.05 --out out/table1-cost",
+        "rcm-cosim table1 --plants ideal --no-extras --out out/table1-ideal   # the ideal plant only",
     ],
     "report": [
         "rcm-cosim report --out reports                     # about 10 minutes",

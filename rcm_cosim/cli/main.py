@@ -17,6 +17,7 @@ from rcm_cosim import __version__, scenario
 from rcm_cosim.app import closedloop
 from rcm_cosim.app.outdir import RunFolder, check_out
 from rcm_cosim.app.progress import ProgressBar
+from rcm_cosim.app.table1 import DEFAULT_MASS_SCALE, DEFAULT_SEEDS, EXTRAS, PLANTS
 from rcm_cosim.cli.analyse import add_analyse_parser
 from rcm_cosim.cli.common import EPILOG, EXIT_OK, UsageError, run_command
 from rcm_cosim.cli.exchange import add_exchange_parsers
@@ -290,19 +291,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/table1", help="output folder (default: out/table1)")
     p.add_argument("--stop-time", type=float, default=None, help="shorten every run (s), for a quick look")
     p.add_argument("--jobs", type=int, default=2, help="parallel runs, at least 1 (default 2)")
-    p.add_argument("--seeds", type=int, default=table1.DEFAULT_SEEDS, metavar="N",
+    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="N",
                    help="runs of each case on the realistic plant, at least 1: seed i draws its sensor noise "
-                        f"(plant.seed) and its model mismatch (plant.mismatch_seed) (default {table1.DEFAULT_SEEDS})")
+                        f"(plant.seed) and its model mismatch (plant.mismatch_seed) (default {DEFAULT_SEEDS})")
     p.add_argument("--extra-seeds", type=int, default=None, metavar="K",
                    help="seeds of the realistic plant for the extra runs (default: as --seeds)")
     p.add_argument("--mass-scale", type=float, default=None, metavar="S",
                    help="relative std of the plant's seeded mismatch of masses and friction (plant.mass_scale); "
                         "default the scenario's, or "
-                        f"{table1.DEFAULT_MASS_SCALE:g} where it is 0 (an assumption, see table1.md)")
-    p.add_argument("--plants", nargs="+", choices=table1.PLANTS, default=list(table1.PLANTS),
+                        f"{DEFAULT_MASS_SCALE:g} where it is 0 (an assumption, see table1.md)")
+    p.add_argument("--plants", nargs="+", choices=PLANTS, default=list(PLANTS),
                    help="the plants to run on (default both: ideal once per case, lwr4plus per seed)")
-    p.add_argument("--extras", nargs="+", choices=table1.EXTRAS, default=None, metavar="NAME",
-                   help="only these extra runs, of: " + ", ".join(table1.EXTRAS) + " (default all)")
+    p.add_argument("--extras", nargs="+", choices=EXTRAS, default=None, metavar="NAME",
+                   help="only these extra runs, of: " + ", ".join(EXTRAS) + " (default all)")
     p.add_argument("--no-extras", action="store_true",
                    help="only the eight cases (none of the variants, the equal-gain or the pivot runs)")
     p.add_argument("--keep-signals", action="store_true",

@@ -1,4 +1,4 @@
-"""Study: the paper's Table 1 (eight closed-loop runs) with the scenarios' parameters.
+"""Study: the paper's Table 1 (eight cases, on the ideal and the realistic plant) with the scenarios' parameters.
 
 Calls the package only: rcm_cosim.app.table1 runs the cases, rcm_cosim.stability gives both
 controllers' margins, rcm_cosim.reporting.table1 writes the files. `rcm-cosim report` runs
@@ -21,7 +21,7 @@ TITLE = "Table 1: MPC against the decoupled baseline, MPC with and without fuzzy
 
 def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras=True, on_progress=None,
         seeds: int = table1.DEFAULT_SEEDS, extra_seeds: int | None = None, mass_scale: float | None = None,
-        plants=table1.PLANTS, keep_signals: bool = False):
+        plants=table1.PLANTS, keep_signals: bool = False, cases=table1.CASES):
     """Run the cases into ``out_dir`` and write table1.json, table1.md and the figures.
 
     Parameters
@@ -38,9 +38,9 @@ def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras=True, on_
     on_progress : callable or None
         ``on_progress(label, done, total)`` per finished run, then for the margins and the files
         (:data:`rcm_cosim.app.progress.ProgressFn`).
-    seeds, extra_seeds, mass_scale, plants, keep_signals
+    seeds, extra_seeds, mass_scale, plants, keep_signals, cases
         The realistic plant's seeds per main and per extra case, the mismatch size, the plants, whether
-        every run keeps signals.csv (:func:`rcm_cosim.app.table1.run_table1`).
+        every run keeps signals.csv, the cases (default all eight) (:func:`rcm_cosim.app.table1.run_table1`).
 
     Returns
     -------
@@ -48,7 +48,7 @@ def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras=True, on_
     files : list of pathlib.Path
         table1.md, table1.json and the experiment figures.
     """
-    total = table1.run_count(extras=extras, seeds=seeds, extra_seeds=extra_seeds, plants=plants) + 2
+    total = table1.run_count(cases, extras=extras, seeds=seeds, extra_seeds=extra_seeds, plants=plants) + 2
 
     def tell(label, done, _runs=None):
         if on_progress is not None:
@@ -56,7 +56,7 @@ def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras=True, on_
 
     table = table1.run_table1(out_dir, stop_time=stop_time, jobs=jobs, extras=extras, on_progress=tell,
                               seeds=seeds, extra_seeds=extra_seeds, mass_scale=mass_scale, plants=plants,
-                              keep_signals=keep_signals)
+                              keep_signals=keep_signals, cases=cases)
     tell("margins of the linearised loops", total - 2)
     m = margins() if extras else None
     tell("table1.md, table1.json and figures", total - 1)
