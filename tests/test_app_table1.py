@@ -25,11 +25,19 @@ def test_eight_cases_with_the_papers_values():
 
 
 def test_plant_overrides_name_the_interfaces_fields():
-    assert table1.plant_overrides("ideal", 3, 0.2) == {"plant.profile": "ideal"}
+    assert table1.plant_overrides("ideal", 3, 0.2) == {"plant": {"profile": "ideal"}}  # the whole section
     assert table1.plant_overrides("lwr4plus", 3, 0.2) == {
         "plant.profile": "lwr4plus", "plant.seed": 3, "plant.mismatch_seed": 3, "plant.mass_scale": 0.2}
     with pytest.raises(table1.Table1Error, match="unknown plant 'rigid'; known: ideal, lwr4plus"):
         table1.plant_overrides("rigid", 1)
+    # a scenario that sets the realistic arm's fields still runs on the ideal plant (which refuses them)
+    from rcm_cosim.scenario import load, replace
+
+    s = replace(load("experiment-one-sine"), **{"plant.mass_scale": 0.05, "plant.seed": 4})
+    ideal = replace(s, **table1.plant_overrides("ideal"))
+    assert ideal.config["plant"]["profile"] == "ideal"
+    real = replace(s, **table1.plant_overrides("lwr4plus", 3, 0.2))
+    assert (real.config["plant"]["seed"], real.config["plant"]["mass_scale"]) == (3, 0.2)
 
 
 class _Scenario:  # what mass_scale_for reads of a scenario: its resolved configuration

@@ -144,10 +144,11 @@ def plant_overrides(plant: str, seed: int | None = None, mass_scale: float = 0.0
     """Scenario overrides that put a case on `plant` (``"ideal"`` or ``"lwr4plus"``).
 
     The realistic plant gets the noise seed and the mismatch draw `seed` and the mismatch size
-    `mass_scale` (relative std, 1); the ideal plant takes neither.
+    `mass_scale` (relative std, 1). The ideal plant takes none of them: its override is the whole
+    ``[plant]`` section, so a scenario's realistic-arm fields (which the ideal profile refuses) go.
     """
     if plant == IDEAL:
-        return {"plant.profile": IDEAL}
+        return {"plant": {"profile": IDEAL}}
     if plant == REALISTIC:
         return {"plant.profile": REALISTIC, "plant.seed": int(seed), "plant.mismatch_seed": int(seed),
                 "plant.mass_scale": float(mass_scale)}
@@ -445,6 +446,7 @@ def _run_case(job: Job):
             write_error_record(job.out_dir, exc)
         raise
     except CosimError as exc:
+        Path(job.out_dir).mkdir(parents=True, exist_ok=True)  # also when it failed before the first step
         write_error_record(job.out_dir, exc)  # unless the master wrote its own
         return {**record, "error": str(exc)}, scenario.name, scenario.controller.kind
     summary = json.loads((Path(job.out_dir) / "summary.json").read_text())
@@ -683,11 +685,13 @@ def _setup(plan: Plan, work: list) -> dict:
 
 
 def _rows_by_group(work: list, done: list) -> dict:
-    """group -> rows (one per case and plant, in the plan's order), from the runs' records."""
+    """group -> rows (one per case and plant: the ideal plant's in case order, then the realistic
+    plant's), from the runs' records."""
     records: dict = {}
     for job, (record, _, _) in zip(work, done):
         records.setdefault(job.group, {}).setdefault((job.case, job.plant), []).append(record)
-    return {g: [make_row(case, plant, recs) for (case, plant), recs in by.items()] for g, by in records.items()}
+    return {g: [make_row(case, plant, recs) for plant in PLANTS for (case, p), recs in by.items() if p == plant]
+            for g, by in records.items()}
 
 
 def _first_seeds(row: Row, n: int) -> Row:
