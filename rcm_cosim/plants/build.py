@@ -1,6 +1,6 @@
 """Build FMUs from their C sources: the one build entry point, with a content-hash cache.
 
-The plant FMUs (:data:`FMU_NAMES`: LWR4plus, OrganMotion) live in ``rcm_cosim/plants/sources/<Name>/``
+The plant FMUs (:data:`FMU_NAMES`: LWR4plus, LWR4plusElastic, OrganMotion) live in ``rcm_cosim/plants/sources/<Name>/``
 (package data), the small test models in ``tests/fmus/<Name>/``; :func:`build_fmu` builds any such model
 folder. A folder holds the model's equations (C, written against ``sources/common/model.h``), its variable
 table ``variables.json`` and its ``description.json``. The jobs are split by module:
@@ -59,7 +59,7 @@ __all__ = ["FMU_NAMES", "FMI_VERSIONS", "SHARED_FILES", "FmuBuildError", "build_
            "model_description_xml", "model_description_xml3", "build_description_xml", "value_references3",
            "CFLAGS", "FMI_HEADERS", "NO_COMPILER_MESSAGE", "EVENT_INDICATOR_NAME"]
 
-FMU_NAMES = ("LWR4plus", "OrganMotion")
+FMU_NAMES = ("LWR4plus", "LWR4plusElastic", "OrganMotion")
 
 #: FMI versions the plants are built for.
 FMI_VERSIONS = ("2.0", "3.0")
@@ -104,9 +104,7 @@ def _checkout_root() -> Path | None:
 
 def _named_values() -> dict[str, Any]:
     """Named start values a variable table may refer to by string (the LWR4+ parameter table)."""
-    values: dict[str, Any] = {name: arr.tolist() for name, arr in lwr4plus.c_arrays().items()}
-    values["LWR_TOOL_LENGTH"] = float(lwr4plus.LWR4PLUS.tool_length)
-    return values
+    return lwr4plus.named_values()
 
 
 def _generators() -> dict[str, Any]:
@@ -146,8 +144,8 @@ def generate_sources(spec: ModelSpec, guid: str = GUID_TOKEN, fmi_version: str =
     root = source_dir()
     for name in (COMMON_FILES_FMI3 if fmi_version == "3.0" else COMMON_FILES):
         files[name] = (root / "common" / name).read_text(encoding="utf-8")
-    for name in spec.sources:
-        files[name] = (spec.folder / name).read_text(encoding="utf-8")
+    for name in spec.sources:  # a source may live in another plant's folder ("../LWR4plus/dynamics.c")
+        files[Path(name).name] = (spec.folder / name).read_text(encoding="utf-8")
     gens = _generators()
     for g in spec.generated:
         for name, text in gens[g]().items():
