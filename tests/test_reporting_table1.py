@@ -80,6 +80,18 @@ def test_markdown_names_failed_seeds():
         table1.Table1(rows=[none], verdicts=[], version="x", scenarios=["a"], setup=SETUP), [])
 
 
+def test_markdown_lists_the_runs_that_ended_in_an_error(tmp_path):
+    c = table1.CASES[0]
+    runs = [table1.Run("main", c, tmp_path, "s", "mpc", "lwr4plus", 1, True, None),
+            table1.Run("main", c, tmp_path, "s", "mpc", "lwr4plus", 2, False,
+                       "safety stop: joint 4 at 2.31 rad/s exceeds its limit 2.23 rad/s (128 deg/s) at t = 1.234 s"
+                       "\nFMU log: ...")]
+    md = markdown(table1.Table1(rows=[], verdicts=[], version="x", scenarios=["a"], setup=SETUP, runs=runs), [])
+    assert "## Runs that ended in an error (1 of 2)" in md
+    assert (f"- main, {c.id}, lwr4plus seed 2: safety stop: joint 4 at 2.31 rad/s exceeds its limit 2.23 rad/s "
+            "(128 deg/s) at t = 1.234 s\n") in md
+
+
 def test_markdown_has_the_variants_and_equal_gain_runs():
     rows = fake_rows(0.05)
     one = [r for r in rows if r.experiment == "one"]

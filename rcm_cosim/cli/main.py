@@ -201,6 +201,10 @@ def cmd_table1(args: argparse.Namespace) -> int:
             print(f"{plant}: {sum(v.holds for v in vs)} of {len(vs)} of the paper's comparisons hold"
                   + ("" if plant == "ideal" else " on the mean (seed by seed: "
                      + ", ".join(f"{v.holds_in_seeds}/{v.seeds}" for v in vs) + ")"))
+    failed = [r for r in table.runs if r.error is not None]
+    if failed:
+        print(f"{len(failed)} of {len(table.runs)} runs ended in an error (a safety stop, a divergence): "
+              "counted in their rows, listed in table1.md")
     changed = table.findings
     if changed:
         print(f"the realistic arm changes {len(changed)} of the verdicts (a finding; see table1.md)")

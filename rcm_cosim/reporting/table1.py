@@ -188,6 +188,20 @@ def _findings_md(findings, verdicts) -> list:
     return lines + [""]
 
 
+def _failures_md(runs) -> list:
+    """The runs that ended in an error (a safety stop, a divergence), each with the first line of its message."""
+    failed = [r for r in runs if r.error is not None]
+    if not failed:
+        return []
+    lines = [f"## Runs that ended in an error ({len(failed)} of {len(runs)})", "",
+             "Each is a result: its row counts it in `failed` and its mean is over the other seeds; the run's "
+             "folder holds its signals up to the stop and run_error.json.", ""]
+    for r in failed:
+        where = r.plant if r.seed is None else f"{r.plant} seed {r.seed}"
+        lines.append(f"- {r.group}, {r.case.id}, {where}: {r.error.splitlines()[0]}")
+    return lines + [""]
+
+
 def _setup_md(setup: dict) -> list:
     if REALISTIC not in setup.get("plants", ()):
         return [f"Plants: {', '.join(setup.get('plants', [IDEAL]))}.", ""]
@@ -218,7 +232,7 @@ def markdown(table, figures: list, margins: dict | None = None) -> str:
     lines += _setup_md(table.setup) + _rows_md(table.rows)
     lines += ["", "## The paper's claims on our numbers", ""] + _verdicts_md(table.verdicts)
     lines += [""] + _findings_md(table.findings, table.verdicts)
-    lines += [f"Note: {table.note}", ""]
+    lines += [f"Note: {table.note}", ""] + _failures_md(table.runs)
     for name, v in (table.variants or {}).items():
         lines += _variant_md(name, v)
     lines += _equal_gain_md(table.equal_gain) + _pivot_md(table.pivot)
