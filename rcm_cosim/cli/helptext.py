@@ -38,8 +38,9 @@ EXAMPLES = {
         "rcm-cosim replay out/replay",
     ],
     "table1": [
-        "rcm-cosim table1 --out out/table1                  # about 5 minutes with 2 jobs",
-        "rcm-cosim table1 --stop-time 0.3 --no-extras --out out/table1-quick",
+        "rcm-cosim table1 --out out/table1                  # TIME with 2 jobs",
+        "rcm-cosim table1 --stop-time 0.3 --no-extras --seeds 2 --out out/table1-quick",
+        "rcm-cosim table1 --plants ideal --no-extras --out out/table1-ideal   # the ideal plant only",
     ],
     "report": [
         "rcm-cosim report --out reports                     # about 10 minutes",
