@@ -181,6 +181,11 @@ def _inputs(name):
         cols = {"q_ref[2]": 0.6 + 0.3 * np.sin(2 * np.pi * t), "q_ref[4]": -1.2 + 0.4 * t,
                 "qd_ref[2]": 0.6 * np.pi * np.cos(2 * np.pi * t), "f_tip[3]": -5.0 * np.sin(3 * t)}
         start = {"tool_length": 0.3, "h_internal": 4e-4}
+    elif name == "AbdominalWall":
+        # the tool sways across the trocar point (0, 0, 0.1) and slides into it: lateral and seal forces
+        cols = {"p_tip[1]": 0.003 * np.sin(2 * np.pi * t), "p_tip[3]": -0.02 * t,
+                "v_tip[1]": 0.006 * np.pi * np.cos(2 * np.pi * t), "v_tip[3]": -0.02 + 0 * t}
+        start = {"c_wall": 20.0}
     else:
         # the tip moves through the tissue surface (z = 0): contact force on and off
         cols = {"p_tip[1]": -0.68 + 0 * t, "p_tip[3]": 0.01 - 0.03 * t, "v_tip[3]": -0.03 + 0 * t}
@@ -216,7 +221,7 @@ def test_co_simulation_equals_fmi2(fmus2, fmus3, name):
     r2, r3 = simulate_fmu(str(fmus2[name]), **kw), simulate_fmu(str(fmus3[name]), **kw)
     assert len(r3) == len(r2) == 1001
     assert np.array_equal(r3["time"], r2["time"])
-    moving = names[0] if name == "OrganMotion" else "q[2]"
+    moving = "q[2]" if name == "LWR4plus" else names[0]
     assert np.ptp(r2[moving]) > 1e-3  # a real motion is compared
     assert _max_rel_diff(r2, r3, names) <= 1e-12  # measured: 0 (bit-identical)
 

@@ -95,6 +95,8 @@ def test_undeclared_dependencies_do_not_exist(fmus, name, tmp_path):
     vr = {v.name: v.valueReference for v in md.modelVariables}
     if name == "OrganMotion":  # the tip 1 cm into the tissue, moving: the contact force is active
         fmu.setReal([vr["p_tip[1]"], vr["p_tip[2]"], vr["p_tip[3]"], vr["v_tip[3]"]], [-0.68, 0.0, -0.01, 0.02])
+    if name == "AbdominalWall":  # the tool line 2 mm beside the trocar, moving: every force term is active
+        fmu.setReal([vr["p_tip[1]"], vr["v_tip[2]"], vr["v_flange[3]"]], [0.002, 0.01, 0.03])
     n_states = len(md.derivatives)
     states = [d.variable.derivative.name for d in md.derivatives]
     outputs, derivs = _deps(md.outputs), _deps(md.derivatives)
@@ -126,6 +128,8 @@ def test_undeclared_dependencies_do_not_exist(fmus, name, tmp_path):
             fmu.setReal([vr[known]], [base_values[known]])
     if name == "OrganMotion":
         assert {"f_contact[3]", "penetration"} <= changed_any  # the feedthrough is real
+    elif name == "AbdominalWall":
+        assert {"f_wall[1]", "f_wall[3]", "s_wall", "wall_force", "e_wall[1]"} <= changed_any
     else:
         assert {"p_tip[1]", "tau[1]", "q[1]"} <= changed_any
     fmu.terminate()

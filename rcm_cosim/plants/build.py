@@ -1,6 +1,6 @@
 """Build FMUs from their C sources: the one build entry point, with a content-hash cache.
 
-The plant FMUs (:data:`FMU_NAMES`: LWR4plus, OrganMotion) live in ``rcm_cosim/plants/sources/<Name>/``
+The plant FMUs (:data:`FMU_NAMES`: LWR4plus, OrganMotion, AbdominalWall) live in ``rcm_cosim/plants/sources/<Name>/``
 (package data), the small test models in ``tests/fmus/<Name>/``; :func:`build_fmu` builds any such model
 folder. A folder holds the model's equations (C, written against ``sources/common/model.h``), its variable
 table ``variables.json`` and its ``description.json``. The jobs are split by module:
@@ -59,7 +59,7 @@ __all__ = ["FMU_NAMES", "FMI_VERSIONS", "SHARED_FILES", "FmuBuildError", "build_
            "model_description_xml", "model_description_xml3", "build_description_xml", "value_references3",
            "CFLAGS", "FMI_HEADERS", "NO_COMPILER_MESSAGE", "EVENT_INDICATOR_NAME"]
 
-FMU_NAMES = ("LWR4plus", "OrganMotion")
+FMU_NAMES = ("LWR4plus", "OrganMotion", "AbdominalWall")
 
 #: FMI versions the plants are built for.
 FMI_VERSIONS = ("2.0", "3.0")
@@ -333,7 +333,7 @@ def ensure_fmus3(out_dir: str | os.PathLike | None = None) -> dict[str, Path]:
 
 
 def fmu_path(name: str, out_dir: str | os.PathLike | None = None, fmi_version: str = "2.0") -> Path:
-    """Path of one up-to-date FMU (``"LWR4plus"`` or ``"OrganMotion"``), building it if needed."""
+    """Path of one up-to-date plant FMU (a name of :data:`FMU_NAMES`), building it if needed."""
     if name not in FMU_NAMES:
         raise FmuBuildError(f"unknown FMU {name!r} (known: {FMU_NAMES})")
     return _ensure(out_dir, _check_version(fmi_version))[name]

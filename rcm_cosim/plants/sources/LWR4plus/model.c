@@ -3,7 +3,8 @@
  * generated lwr4plus_params.h (rcm_cosim/model/lwr4plus.py). Equations and choices: description.json.
  *
  * States x = (q[7], qd[7]); dx = (qd, qdd) with
- *   M(q) qdd + C(q, qd) qd + g(q) = tau_motor + tau_friction + tau_stop + J_tip^T f_tip.
+ *   M(q) qdd + C(q, qd) qd + g(q) = tau_motor + tau_friction + tau_stop + J_tip^T f_tip + J_wall^T f_wall,
+ * J_wall = (1 - s_wall/L) J_tip + (s_wall/L) J_flange the Jacobian of the tool point s_wall from the tip.
  */
 #include <math.h>
 
@@ -91,22 +92,39 @@ static double endstop_torque(const Model *m, int k, double q, double qd)
     return 0.0;
 }
 
+/* Joint torques of the external forces, J_tip^T f_tip + J_wall^T f_wall, added to tau. The tool is rigid,
+ * so the velocity of its point s from the tip interpolates the tip's and the flange's linearly (a rigid
+ * body's velocity field is affine in position) and so does that point's Jacobian:
+ * J_wall = (1 - s/L) J_tip + (s/L) J_flange, with J_flange the tip Jacobian of a tool of length 0. */
+static void external_torque(const Model *m, const double q[LWR_NJ], double tau[LWR_NJ])
+{
+    const double *r = m->r;
+    const double a = r[R_s_wall] / r[R_tool_length];
+    double J[3 * LWR_NJ], Jf[3 * LWR_NJ];
+    int k, j;
+    lwr_tip_jacobian(q, r[R_tool_length], J);
+    lwr_tip_jacobian(q, 0.0, Jf);
+    for (k = 0; k < LWR_NJ; ++k) {
+        for (j = 0; j < 3; ++j) {
+            const double jt = J[j * LWR_NJ + k];
+            tau[k] += jt * r[R_f_tip + j] + ((1.0 - a) * jt + a * Jf[j * LWR_NJ + k]) * r[R_f_wall + j];
+        }
+    }
+}
+
 int model_derivatives(Model *m, double t, const double *x, double *dx)
 {
     const double *q = x;
     const double *qd = x + LWR_NJ;
     const double *r = m->r;
-    double tau[LWR_NJ], J[3 * LWR_NJ];
-    int k, j;
+    double tau[LWR_NJ];
+    int k;
     motor_torque(m, q, qd, tau);
-    lwr_tip_jacobian(q, r[R_tool_length], J);
     for (k = 0; k < LWR_NJ; ++k) {
         tau[k] += -r[R_friction_scale] * LWR_FRICTION_VISCOUS[k] * qd[k] + endstop_torque(m, k, q[k], qd[k]);
-        for (j = 0; j < 3; ++j) {
-            tau[k] += J[j * LWR_NJ + k] * r[R_f_tip + j];
-        }
         dx[k] = qd[k];
     }
+    external_torque(m, q, tau); /* after friction: with f_wall = 0 the sums are the old ones, bit for bit */
     if (lwr_forward_dynamics(q, qd, tau, &r[R_gravity], dx + LWR_NJ) != 0) {
         model_log(m, MODEL_LOG_ERROR, "forward dynamics failed at t = %.17g s: mass matrix not positive definite", t);
         return -1;
@@ -126,17 +144,20 @@ int model_outputs(Model *m)
     double *r = m->r;
     const double *q = &r[R_q];
     const double *qd = &r[R_qd];
-    double tau[LWR_NJ], J[3 * LWR_NJ];
+    double tau[LWR_NJ], J[3 * LWR_NJ], Jf[3 * LWR_NJ];
     int k, j;
     motor_torque(m, q, qd, tau);
     lwr_tool(q, r[R_tool_length], &r[R_p_tip], &r[R_u_tool], &r[R_p_flange]);
     lwr_tip_jacobian(q, r[R_tool_length], J);
+    lwr_tip_jacobian(q, 0.0, Jf); /* the flange: a tool of length 0 */
     for (j = 0; j < 3; ++j) {
-        double v = 0.0;
+        double v = 0.0, vf = 0.0;
         for (k = 0; k < LWR_NJ; ++k) {
             v += J[j * LWR_NJ + k] * qd[k];
+            vf += Jf[j * LWR_NJ + k] * qd[k];
         }
         r[R_v_tip + j] = v;
+        r[R_v_flange + j] = vf;
     }
     for (k = 0; k < LWR_NJ; ++k) {
         r[R_tau + k] = tau[k];

@@ -1,5 +1,6 @@
 /* OrganMotion: respiratory (and optional cardiac) motion of an organ and of the trocar, a
- * spring-damper tissue surface pushing on the tool tip, or the paper's sinusoidal disturbance.
+ * spring-damper tissue surface pushing on the tool tip (with tangential friction), or the paper's
+ * sinusoidal disturbance.
  *
  * Every output is a pure function of time and of the inputs (no continuous states), so
  * Co-Simulation and Model Exchange give identical values. Equations, sources and assumptions are
@@ -72,9 +73,11 @@ void model_teardown(Model *m)
 
 int model_check_real(Model *m, int index, double value)
 {
-    (void)m;
-    (void)index;
-    (void)value; /* the table's min/max cover the scalar checks */
+    /* the table's min/max cover the other scalar checks */
+    if (index == R_v_tissue_slip && !(value > 0.0)) {
+        model_log(m, MODEL_LOG_ERROR, "v_tissue_slip = %g m/s: the friction's smoothing speed must be > 0", value);
+        return -1;
+    }
     return 0;
 }
 
@@ -93,7 +96,7 @@ int model_initialise(Model *m)
         model_log(m, MODEL_LOG_ERROR, "surface_normal = (%g, %g, %g) has zero length", n[0], n[1], n[2]);
         return -1;
     }
-    return 0;
+    return model_check_real(m, R_v_tissue_slip, m->r[R_v_tissue_slip]);
 }
 
 int model_derivatives(Model *m, double t, const double *x, double *dx)
@@ -227,6 +230,29 @@ static int breath(Model *m, double t, double *w, double *wdot)
     return 0;
 }
 
+/* Adds the tangential friction -mu F_n tanh(|v_t|/v_s) v_t/|v_t| to f, v_t the tip's velocity relative to
+ * the tissue, tangent to the surface. tanh(x)/x -> 1 at x = 0: the force goes smoothly through zero. */
+static void tissue_friction(const double *r, const double normal[3], double f_n, double f[3])
+{
+    const double v_s = r[R_v_tissue_slip];
+    double v_rel[3], v_n = 0.0, speed = 0.0, x, ratio;
+    int k;
+    for (k = 0; k < 3; ++k) {
+        v_rel[k] = r[R_v_tip + k] - r[R_v_tissue + k];
+        v_n += normal[k] * v_rel[k];
+    }
+    for (k = 0; k < 3; ++k) {
+        v_rel[k] -= v_n * normal[k]; /* now the tangential part v_t */
+        speed += v_rel[k] * v_rel[k];
+    }
+    speed = sqrt(speed);
+    x = speed / v_s;
+    ratio = x > 1e-8 ? tanh(x) / x : 1.0; /* tanh(x)/x = 1 - x^2/3 + ...: exact to rounding below 1e-8 */
+    for (k = 0; k < 3; ++k) {
+        f[k] -= r[R_mu_tissue] * f_n * ratio * v_rel[k] / v_s;
+    }
+}
+
 int model_outputs(Model *m)
 {
     const double t = m->time;
@@ -283,6 +309,9 @@ int model_outputs(Model *m)
     }
     for (k = 0; k < 3; ++k) {
         r[R_f_contact + k] = force * normal[k];
+    }
+    if (force > 0.0 && r[R_mu_tissue] > 0.0) {
+        tissue_friction(r, normal, force, &r[R_f_contact]);
     }
     r[R_penetration] = delta;
     return 0;
