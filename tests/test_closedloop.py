@@ -143,7 +143,7 @@ def test_projection_error_inside_the_controller_is_a_cosim_error_naming_block_an
 
 # -- one quantity, one place: the FMU start values the closed loop sets ------------------------------
 
-_TABLES = {"lwr": "robot.fmu", "organ": "disturbance.fmu"}
+_TABLES = {"lwr": "robot.fmu", "organ": "disturbance.fmu", "wall": "patient.fmu"}
 _VARIANTS = [("experiment-one-sine", {}), ("experiment-two-sine", {}), ("breathing", {}),
              ("experiment-one-sine", {"robot.servo_k": [900.0, 900.0, 400.0, 400.0, 30.0, 30.0, 30.0]})]
 
@@ -158,7 +158,7 @@ def _built(name, over):
 @pytest.mark.parametrize("name,over", _VARIANTS, ids=["none", "paper", "organ", "servo_k"])
 def test_every_fmu_start_value_the_loop_sets_has_its_owner_in_the_table(name, over):
     s, system = _built(name, over)
-    free = {"lwr": s.robot_fmu, "organ": s.disturbance.fmu}
+    free = {"lwr": s.robot_fmu, "organ": s.disturbance.fmu, "wall": s.patient.fmu}
     for inst, spec in system.fmus.items():
         for var in spec.start:
             if var not in free[inst]:

@@ -162,7 +162,8 @@ def _plant_rows(model):
     return {row["name"]: row for row in rows["variables"]}
 
 
-_PLANTS = {"robot.fmu": _plant_rows("LWR4plus"), "disturbance.fmu": _plant_rows("OrganMotion")}
+_PLANTS = {"robot.fmu": _plant_rows("LWR4plus"), "disturbance.fmu": _plant_rows("OrganMotion"),
+           "patient.fmu": _plant_rows("AbdominalWall")}
 _ARRAYS = {name for rows in _PLANTS.values() for name, row in rows.items() if row.get("size")}
 
 
@@ -176,7 +177,7 @@ def test_every_owned_variable_is_a_settable_variable_of_its_fmu(owner):
 @pytest.mark.parametrize("owner", schema.FMU_OWNERS, ids=lambda o: f"{o.table}.{o.variable}")
 def test_an_fmu_start_value_a_field_owns_is_refused_naming_both(tmp_path, owner):
     key, kind = _table_for(owner)
-    section = "[robot.fmu]" if owner.table == "robot.fmu" else "[disturbance.fmu]"
+    section = f"[{owner.table}]"
     text = f'[disturbance]\nkind = "{kind}"\n' if kind != "none" else ""
     with pytest.raises(ScenarioError) as err:
         load(tmp_path, f"{text}{section}\n{key} = 0.5\n")
@@ -203,6 +204,43 @@ def test_an_organ_table_without_the_organ_fmu_is_refused(tmp_path):
     with pytest.raises(ScenarioError, match=r"'disturbance.fmu' sets period_resp but disturbance.kind = 'none' "
                                             r"has no OrganMotion FMU"):
         load(tmp_path, "[disturbance.fmu]\nperiod_resp = 3.0\n")
+
+
+def test_a_wall_table_without_the_wall_is_refused(tmp_path):
+    with pytest.raises(ScenarioError, match=r"'patient.fmu' sets c_seal but patient.wall = false has no "
+                                            r"AbdominalWall FMU"):
+        load(tmp_path, "[patient]\nwall = false\n[patient.fmu]\nc_seal = 3.0\n")
+
+
+def test_patient_defaults_are_the_fmus_and_reach_them(tmp_path):
+    """[patient] defaults: the AbdominalWall / OrganMotion variable tables' starts (one home, the cited values
+    of docs/realistic-plant.md sec. 9-10); set fields reach the wall's start values."""
+    wall, organ = _plant_rows("AbdominalWall"), _plant_rows("OrganMotion")
+    s, _ = load(tmp_path, "")
+    p = s.patient
+    assert p.wall is True and p.fmu == {}
+    assert (p.wall_stiffness, p.wall_damping, p.seal_friction) == (1000.0, 10.0, 1.0)
+    assert (p.wall_stiffness, p.wall_damping, p.seal_friction) == tuple(
+        wall[n]["start"] for n in ("k_wall", "c_wall", "f_seal"))
+    assert p.tissue_friction == organ["mu_tissue"]["start"] == 0.05
+    s, _ = load(tmp_path, "[patient]\nwall_stiffness = 700.0\nseal_friction = 0.25\n[patient.fmu]\nc_seal = 2.0\n")
+    start = scenario.wall_parameters(s)
+    assert start["k_wall"] == 700.0 and start["f_seal"] == 0.25 and start["c_seal"] == 2.0 and start["wall_on"]
+    assert [start[f"trocar_point[{i}]"] for i in (1, 2, 3)] == [0.5, 0.0, 0.2] and start["tool_length"] == 0.35
+
+
+@pytest.mark.parametrize("text, words", [
+    ("wall = 1", r"'patient.wall': expected true or false, got 1"),
+    ("wall_stiffness = -5.0", r"'patient.wall_stiffness' must be >= 0, got -5.0"),
+    ("wall_damping = \"high\"", r"'patient.wall_damping': expected a number"),
+    ("seal_friction = nan", r"'patient.seal_friction': must be finite"),
+    ("tissue_friction = -0.1", r"'patient.tissue_friction' must be >= 0"),
+    ("wall_force = 3.0", r"unknown field 'patient.wall_force'"),
+], ids=["wall-not-bool", "negative-stiffness", "damping-not-number", "friction-nan", "negative-mu", "unknown"])
+def test_bad_patient_fields_are_refused_naming_the_field(tmp_path, text, words):
+    with pytest.raises(ScenarioError, match=words) as err:
+        load(tmp_path, f"[patient]\n{text}\n")
+    assert "s.toml" in str(err.value)
 
 
 def test_servo_and_friction_fields_reach_the_fmu_and_the_feedforward(tmp_path):

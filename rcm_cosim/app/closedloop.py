@@ -5,6 +5,11 @@ System (instance names as they appear in signals.csv):
 - ``lwr``   the LWR4plus FMU (joint servo, dynamics, tool);
 - ``organ`` the OrganMotion FMU, present for the ``paper`` disturbance (mode 1: the periodic sinusoid)
   and the ``organ`` scenario (mode 0: breathing tissue and trocar, tissue contact force on the tip);
+- ``wall``  the AbdominalWall FMU (``patient.wall``, default on): the abdominal wall pushes the tool back
+  when the tool line leaves the trocar point and the trocar seal rubs along the tool; it reads the arm's
+  tool (``lwr.p_tip``, ``u_tool``, ``v_tip``, ``v_flange``) and the trocar's breathing motion
+  (``organ.d_trocar``, ``v_trocar`` when the OrganMotion FMU is there, else 0), and its force acts on the
+  arm at the tool point nearest the trocar (``wall.f_wall``, ``wall.s_wall`` -> ``lwr.*``);
 - ``ctrl``  the controller block (MPC with or without fuzzy, or the decoupled baseline);
 - ``ref``   a block giving the desired tip and the RCM point at every step, for the metrics.
 
@@ -14,7 +19,9 @@ the time and the point. (A tool pose that cannot be, such as a tool shorter than
 distance, was already refused when the scenario was loaded: rcm_cosim.scenario.check_geometry.)
 
 The FMU start values come from the scenario's fields (the variables of rcm_cosim.scenario.FMU_OWNERS)
-and from its free-form ``[robot.fmu]`` / ``[disturbance.fmu]`` tables for every other variable.
+and from its free-form ``[robot.fmu]`` / ``[disturbance.fmu]`` / ``[patient.fmu]`` tables for every other
+variable. The run's summary adds the peak and RMS of the wall force (``wall.wall_force``, N) over the
+same samples as the tracking metrics (null without the wall).
 """
 
 from __future__ import annotations
@@ -42,9 +49,10 @@ from rcm_cosim.laws.decoupled import DecoupledGains
 from rcm_cosim.laws.feedforward import servo_model
 from rcm_cosim.plants.build import ensure_fmus
 from rcm_cosim.model.lwr4plus import LWR4PLUS
-from rcm_cosim.app.metrics import Metrics, RunningErrors, errors, summarise
+from rcm_cosim.app.metrics import (Metrics, RunningErrors, RunningForce, WallForce, errors, summarise,
+                                   summarise_force)
 from rcm_cosim.app.outdir import write_atomic
-from rcm_cosim.scenario import Scenario, ScenarioError, lwr_parameters
+from rcm_cosim.scenario import Scenario, ScenarioError, lwr_parameters, wall_parameters
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +66,7 @@ class Result:
     e_rcm: np.ndarray  # m, per sample of recording.kept()
     q_start: np.ndarray  # rad
     out_dir: Path | None
+    wall: WallForce | None = None  # over every sample; None without the abdominal wall (patient.wall)
 
 
 def reference_of(scenario: Scenario) -> Reference:
@@ -151,8 +160,33 @@ def _organ_start(scenario: Scenario) -> dict:
         start.update({f"surface_point[{i}]": v for i, v in enumerate(scenario.trajectory.origin, start=1)})
     tip, _ = reference_of(scenario).tip(0.0)
     start.update({f"p_tip[{i}]": float(v) for i, v in enumerate(tip, start=1)})
+    start["mu_tissue"] = scenario.patient.tissue_friction
     start.update(d.fmu)
     return start
+
+
+def _wall_start(scenario: Scenario, robot, q_start) -> dict:
+    """AbdominalWall start values: the scenario's (scenario.wall_parameters) and, for its tool inputs, the
+    tool at the start configuration at rest, so that its outputs at t = 0 are consistent before the first
+    exchange; the trocar's motion starts at 0 (and stays 0 without the OrganMotion FMU)."""
+    start = wall_parameters(scenario)
+    _, _, tip, u = robot_mod.forward(robot, robot.new_data(), q_start)
+    for i in (1, 2, 3):
+        start.update({f"p_tip[{i}]": float(tip[i - 1]), f"u_tool[{i}]": float(u[i - 1]), f"v_tip[{i}]": 0.0,
+                      f"v_flange[{i}]": 0.0, f"d_trocar[{i}]": 0.0, f"v_trocar[{i}]": 0.0})
+    return start
+
+
+def _connect_wall(sysm: System, organ: bool) -> None:
+    """The abdominal wall between the arm's tool and the trocar (interface of issue 11)."""
+    for sig in ("p_tip", "u_tool", "v_tip", "v_flange"):
+        sysm.connect(f"lwr.{sig}", f"wall.{sig}")
+    if organ:
+        sysm.connect("organ.d_trocar", "wall.d_trocar")
+        sysm.connect("organ.v_trocar", "wall.v_trocar")
+    sysm.connect("wall.f_wall", "lwr.f_wall")
+    sysm.connect("wall.s_wall", "lwr.s_wall")
+    sysm.record("wall.wall_force", "wall.e_wall")
 
 
 def build_system(scenario: Scenario, fmus: dict | None = None, robot=None, q_start=None):
@@ -171,6 +205,9 @@ def build_system(scenario: Scenario, fmus: dict | None = None, robot=None, q_sta
     kind = scenario.disturbance.kind
     if kind != "none":
         sysm.add_fmu("organ", fmus["OrganMotion"], _organ_start(scenario))
+    if scenario.patient.wall:
+        sysm.add_fmu("wall", fmus["AbdominalWall"], _wall_start(scenario, robot, q_start))
+        _connect_wall(sysm, organ=kind != "none")
     ctrl = sysm.add_block(make_controller(scenario, robot, q_start))
     sysm.add_block(ReferenceBlock("ref", scenario.step, reference_of(scenario), moving=kind == "organ"))
     sysm.connect("lwr.q", "ctrl.q")
@@ -207,14 +244,18 @@ def simulate(scenario: Scenario, out_dir=None, progress="auto", fmus: dict | Non
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
     running = RunningErrors()
+    force = RunningForce() if scenario.patient.wall else None
     rec = Master(progress=progress).run(system, scenario.stop_time, scenario.step, out_dir=out_dir,
-                                        observers=[running])
+                                        observers=[running] + ([force] if force else []))
     kept = rec.kept()
     e_traj, e_rcm = errors(kept.vector("lwr.p_tip", 3), kept.vector("lwr.u_tool", 3),
                            kept.vector("ref.p_des", 3), kept.vector("ref.p_rcm", 3))
     # every row in memory: the same numpy reduction as always; else the exact running sums (see metrics)
     metrics = summarise(e_traj, e_rcm) if rec.complete else running.metrics()
-    result = Result(scenario, rec, metrics, e_traj, e_rcm, q_start, out_dir)
+    wall = None
+    if force is not None:
+        wall = summarise_force(kept["wall.wall_force"]) if rec.complete else force.metrics()
+    result = Result(scenario, rec, metrics, e_traj, e_rcm, q_start, out_dir, wall)
     if out_dir is not None:
         write_outputs(result, fmus)
     return result
@@ -229,11 +270,14 @@ def _fmu_info(path) -> dict:
 
 def summary(result: Result, fmus: dict) -> dict:
     s = result.scenario
-    used = ["LWR4plus"] + (["OrganMotion"] if s.disturbance.kind != "none" else [])
+    used = (["LWR4plus"] + (["OrganMotion"] if s.disturbance.kind != "none" else [])
+            + (["AbdominalWall"] if s.patient.wall else []))
+    wall = result.wall.as_dict() if result.wall is not None else dict.fromkeys(WallForce.FIELDS)
     return {
         "scenario": s.name,
         "source": s.source,
         **result.metrics.as_dict(),
+        **wall,
         "samples": int(len(result.recording)),
         "q_start_rad": [float(v) for v in result.q_start],
         "configuration": s.config,

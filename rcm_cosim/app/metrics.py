@@ -10,6 +10,10 @@ chunk by chunk while a run goes on (a recording observer), so the metrics of a r
 rows kept in memory are still over every sample: the maxima are exact and the sums of squares are
 summed exactly (:class:`ExactSum`) and rounded once, so its RMSE is the correctly rounded mean's root.
 ``summarise`` sums with numpy's pairwise summation instead; the two agree to about 1e-15 relative.
+
+The abdominal wall's force on the patient (``wall.wall_force``, N, the AbdominalWall FMU's true output)
+is summarised the same way, over the same samples: its peak and RMS (:class:`WallForce`, from
+:func:`summarise_force` or, chunk by chunk, :class:`RunningForce`).
 """
 
 from __future__ import annotations
@@ -149,3 +153,66 @@ class RunningErrors:
             max_traj_mm=float(np.float64(self._max[0]) * mm),
             max_rcm_mm=float(np.float64(self._max[1]) * mm),
         )
+
+
+@dataclass(frozen=True)
+class WallForce:
+    """Peak and RMS of the abdominal wall's force on the tool (the force on the patient) over a run, N."""
+
+    peak_wall_force_n: float
+    rms_wall_force_n: float
+
+    FIELDS = ("peak_wall_force_n", "rms_wall_force_n")
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def summarise_force(force) -> WallForce:
+    """Peak and RMS of sampled force magnitudes given in N (ValueError on no sample, NaN or Inf)."""
+    force = np.atleast_1d(np.asarray(force, dtype=float))
+    if force.size == 0:
+        raise ValueError("metrics: no wall-force samples to summarise")
+    if not np.all(np.isfinite(force)):
+        raise ValueError("metrics: the wall force contains NaN or Inf")
+    return WallForce(peak_wall_force_n=float(np.max(np.abs(force))),
+                     rms_wall_force_n=float(np.sqrt(np.mean(force**2))))
+
+
+class RunningForce:
+    """:func:`summarise_force` computed chunk by chunk: a recording observer (``observer(rec, rows)``) of the
+    recorded signal :attr:`SIGNAL`, with the exact sum of squares of :class:`ExactSum`. Memory does not grow
+    with the number of samples."""
+
+    SIGNAL = "wall.wall_force"
+
+    def __init__(self):
+        self.count = 0
+        self._sq = ExactSum()
+        self._peak = 0.0
+        self._finite = True
+        self._col = None
+
+    def __call__(self, rec, rows: np.ndarray) -> None:
+        if self._col is None:
+            self._col = rec.columns([self.SIGNAL])[0]
+        self.add(rows[:, self._col])
+
+    def add(self, force) -> None:
+        """Add force samples (N)."""
+        f = np.atleast_1d(np.asarray(force, dtype=float))
+        self.count += int(f.size)
+        if not np.all(np.isfinite(f)):
+            self._finite = False
+            return
+        self._sq.add(f**2)
+        if f.size:
+            self._peak = max(self._peak, float(np.max(np.abs(f))))
+
+    def metrics(self) -> WallForce:
+        """Peak and RMS over every sample added, N (ValueError as :func:`summarise_force`)."""
+        if self.count == 0:
+            raise ValueError("metrics: no wall-force samples to summarise")
+        if not self._finite:
+            raise ValueError("metrics: the wall force contains NaN or Inf")
+        return WallForce(peak_wall_force_n=self._peak, rms_wall_force_n=float(np.sqrt(self._sq.value / self.count)))

@@ -6,11 +6,11 @@ applies ``--set``-style overrides; ``packaged()`` lists the files in ``packaged/
 definition of every field (type, default, bounds, unit), which the controller FMU's parameters also use.
 """
 
-from rcm_cosim.scenario.loader import (CONTROLLERS, DISTURBANCES, SCHEMA, ControllerConfig, Disturbance,
+from rcm_cosim.scenario.loader import (CONTROLLERS, DISTURBANCES, SCHEMA, ControllerConfig, Disturbance, Patient,
                                        Scenario, ScenarioError, check_geometry, from_table, load, lwr_parameters,
-                                       packaged, replace)
+                                       packaged, replace, wall_parameters)
 from rcm_cosim.scenario.schema import FMU_OWNERS, fmu_owner
 
-__all__ = ["CONTROLLERS", "DISTURBANCES", "FMU_OWNERS", "SCHEMA", "ControllerConfig", "Disturbance", "Scenario",
-           "ScenarioError", "check_geometry", "fmu_owner", "from_table", "load", "lwr_parameters", "packaged",
-           "replace"]
+__all__ = ["CONTROLLERS", "DISTURBANCES", "FMU_OWNERS", "SCHEMA", "ControllerConfig", "Disturbance", "Patient",
+           "Scenario", "ScenarioError", "check_geometry", "fmu_owner", "from_table", "load", "lwr_parameters",
+           "packaged", "replace", "wall_parameters"]

@@ -29,6 +29,10 @@ Sections
                   rcm_cosim.laws.feedforward; both controllers), ``[controller.mpc]`` (with command: paper or
                   pivot, rcm_cosim.blocks.mpc_fuzzy), ``[controller.fuzzy]``,
                   ``[controller.decoupled]``, ``[controller.ik]``
+``[patient]``     wall (the AbdominalWall FMU: the abdominal wall pushes back when the tool line leaves the
+                  trocar point, the trocar seal rubs along the tool), wall_stiffness (N/m), wall_damping
+                  (N s/m), seal_friction (N), tissue_friction (the tip sliding on the tissue, OrganMotion's
+                  mu_tissue); ``[patient.fmu]``: AbdominalWall FMU parameter values by variable name
 ``[disturbance]`` kind: none, paper (the paper's periodic sinusoid entering the virtual tool state,
                   eq. 11) or organ (the OrganMotion FMU moves the tissue and the trocar and pushes on the
                   tip); amplitude (m, per axis), frequency (Hz); ``[disturbance.fmu]``: OrganMotion FMU
@@ -51,8 +55,9 @@ from rcm_cosim.model import geometry
 from rcm_cosim.model.trajectory import Trajectory, path
 from rcm_cosim.scenario.schema import CONTROLLERS, DISTURBANCES, SCHEMA, ScenarioError, validate
 
-__all__ = ["CONTROLLERS", "DISTURBANCES", "SCHEMA", "ControllerConfig", "Disturbance", "Scenario",
-           "ScenarioError", "check_geometry", "from_table", "load", "lwr_parameters", "packaged", "replace"]
+__all__ = ["CONTROLLERS", "DISTURBANCES", "SCHEMA", "ControllerConfig", "Disturbance", "Patient", "Scenario",
+           "ScenarioError", "check_geometry", "from_table", "load", "lwr_parameters", "packaged", "replace",
+           "wall_parameters"]
 
 #: Most path samples of the geometry check (:func:`check_geometry`).
 GEOMETRY_SAMPLES = 200_001
@@ -91,6 +96,18 @@ class Disturbance:
 
 
 @dataclass(frozen=True)
+class Patient:
+    """``[patient]``, defaults filled in: the abdominal wall at the trocar and the tissue's friction."""
+
+    wall: bool  # the AbdominalWall FMU is in the loop
+    wall_stiffness: float  # N/m, lateral
+    wall_damping: float  # N s/m, lateral
+    seal_friction: float  # N, Coulomb friction of the trocar seal along the tool
+    tissue_friction: float  # 1, friction coefficient of the tip on the tissue
+    fmu: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A fully resolved, validated scenario (all defaults filled in)."""
 
@@ -108,6 +125,7 @@ class Scenario:
     robot_fmu: dict
     controller: ControllerConfig
     disturbance: Disturbance
+    patient: Patient
     raw: dict  # the table as read (after `extends`), for `replace`
     config: dict  # every field with defaults filled in, for summaries
 
@@ -190,6 +208,7 @@ def from_table(table: dict, source: str = "<table>") -> Scenario:
                                     fuzzy=ctl["fuzzy"], decoupled=ctl["decoupled"], ik=ctl["ik"]),
         disturbance=Disturbance(kind=dist["kind"], amplitude=dist["amplitude"], frequency=dist["frequency"],
                                 fmu=dist["fmu"]),
+        patient=Patient(**t["patient"]),
         raw=table,
         config=t,
     )
@@ -269,6 +288,18 @@ def lwr_parameters(scenario: Scenario) -> dict:
     if scenario.servo_k is not None:
         start.update({f"K[{i}]": k for i, k in enumerate(scenario.servo_k, start=1)})
     start.update(scenario.robot_fmu)
+    return start
+
+
+def wall_parameters(scenario: Scenario) -> dict:
+    """The AbdominalWall FMU parameter start values a scenario sets: its fields'
+    (:data:`~rcm_cosim.scenario.schema.FMU_OWNERS`: the trocar at rest is ``rcm.point``, the tool is
+    ``tool.length`` long) and its free-form ``[patient.fmu]``, which the loader has checked do not overlap."""
+    p = scenario.patient
+    start = {"tool_length": scenario.tool_length, "k_wall": p.wall_stiffness, "c_wall": p.wall_damping,
+             "f_seal": p.seal_friction, "wall_on": p.wall}
+    start.update({f"trocar_point[{i}]": float(v) for i, v in enumerate(scenario.rcm_point, start=1)})
+    start.update(p.fmu)
     return start
 
 

@@ -12,7 +12,9 @@ One definition serves every reader of a scenario:
 The defaults of the controller laws' settings are the defaults of the laws' own parameter classes
 (:class:`~rcm_cosim.laws.mpc.MPCParams`, :class:`~rcm_cosim.laws.fuzzy.FuzzyParams`,
 :class:`~rcm_cosim.laws.decoupled.DecoupledGains`, :class:`~rcm_cosim.model.ik.IKParams`,
-:class:`~rcm_cosim.model.trajectory.Trajectory`), read here, so that each number has one home.
+:class:`~rcm_cosim.model.trajectory.Trajectory`), and those of the ``[patient]`` fields are the start
+values of the plant FMUs' variable tables (``AbdominalWall``, ``OrganMotion``), read here, so that each
+number has one home.
 
 Field kinds: ``real`` (a finite number unless ``finite=False``, which admits ``inf``), ``int``,
 ``bool``, ``str``, ``vector`` (``size`` numbers), ``per_axis`` (one number for every axis or ``size``
@@ -23,6 +25,7 @@ default and not required reads as None (for example ``controller.mpc.v_max``: no
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import MISSING, dataclass, fields
 from typing import Any, Iterator
@@ -35,6 +38,7 @@ from rcm_cosim.laws.mpc import MPCParams
 from rcm_cosim.model.ik import IKParams
 from rcm_cosim.model.trajectory import KINDS as TRAJECTORY_KINDS
 from rcm_cosim.model.trajectory import Trajectory
+from rcm_cosim.plants.build import load_spec
 
 CONTROLLERS = ("decoupled", "mpc", "mpc-fuzzy")
 DISTURBANCES = ("none", "paper", "organ")
@@ -120,6 +124,17 @@ def _default(cls, name: str):
                 raise LookupError(f"{cls.__name__}.{name} has no default")
             return f.default
     raise LookupError(f"{cls.__name__} has no field {name!r}")
+
+
+@functools.lru_cache(maxsize=None)
+def _fmu_starts(model: str) -> dict:
+    """Start values of a plant FMU's variables by name (its variables.json)."""
+    return {v.name: v.start for v in load_spec(model).variables}
+
+
+def _fmu_default(model: str, variable: str):
+    """The start value of a plant FMU variable (the one home of that number)."""
+    return _fmu_starts(model)[variable]
 
 
 _PLANE_UNITS = ("m/s", "m/s", "rad/s")
@@ -229,6 +244,21 @@ SCHEMA = Section("", (
               "(rcm_cosim.laws.feedforward)"),
         _MPC, _FUZZY, _DECOUPLED, _IK,
     )),
+    Section("patient", (
+        Field("wall", "bool", True, "The abdominal wall at the trocar (AbdominalWall FMU, component 'wall'): "
+              "pushes the tool back when the tool line leaves the trocar point, the seal rubs along the tool"),
+        Field("wall_stiffness", "real", _fmu_default("AbdominalWall", "k_wall"), "Lateral stiffness of the "
+              "wall at the trocar (AbdominalWall k_wall; assumption from Song06's moduli, range 200-3000 N/m)",
+              "N/m", ge=0),
+        Field("wall_damping", "real", _fmu_default("AbdominalWall", "c_wall"), "Lateral damping of the wall "
+              "(AbdominalWall c_wall; assumption, range 2-50 N s/m)", "N.s/m", ge=0),
+        Field("seal_friction", "real", _fmu_default("AbdominalWall", "f_seal"), "Coulomb friction of the "
+              "trocar seal along the tool (AbdominalWall f_seal; Dob07 measured 0.25-3 N)", "N", ge=0),
+        Field("tissue_friction", "real", _fmu_default("OrganMotion", "mu_tissue"), "Friction coefficient of the "
+              "tip sliding on the tissue (OrganMotion mu_tissue; assumption, range 0.01-0.3)", "1", ge=0),
+        Field("fmu", "table", doc="AbdominalWall FMU start values by variable name (not those a field owns: "
+              "FMU_OWNERS)"),
+    )),
     Section("disturbance", (
         Field("kind", "str", "none", "Disturbance", choices=DISTURBANCES),
         Field("amplitude", "vector", (0.0, 0.0, 0.0), "Paper disturbance amplitude per axis", "m", size=3),
@@ -285,7 +315,8 @@ class FmuOwner:
     Attributes
     ----------
     table : str
-        The free-form table of that FMU (dotted scenario field).
+        The free-form table of that FMU (dotted scenario field: ``robot.fmu`` LWR4plus, ``disturbance.fmu``
+        OrganMotion, ``patient.fmu`` AbdominalWall).
     variable : str
         FMU variable name; an array's name stands for every element (``q0``: ``q0[1]``...).
     owner : str
@@ -306,6 +337,8 @@ class FmuOwner:
 
 _ORGAN_FMU = ("paper", "organ")  # the disturbance kinds with an OrganMotion FMU
 _START = "the start configuration (solved from trajectory.origin, rcm.point and robot.q_seed)"
+_TOOL = "the tool ({}; the start configuration's at t = 0)"
+_TROCAR = "the trocar's breathing motion ({} with the OrganMotion FMU; 0 with disturbance.kind = 'none')"
 
 #: Every plant FMU variable a scenario sets from its own fields or from a connection. One quantity has
 #: one place: these are set by their owner only (rcm_cosim.app.closedloop builds the start values from
@@ -333,6 +366,21 @@ FMU_OWNERS = (
     FmuOwner("disturbance.fmu", "p_tip", "the tool tip (trajectory.origin at the start, then lwr.p_tip)",
              kinds=_ORGAN_FMU),
     FmuOwner("disturbance.fmu", "v_tip", "the tool tip's velocity (lwr.v_tip)", kinds=_ORGAN_FMU),
+    FmuOwner("disturbance.fmu", "mu_tissue", "patient.tissue_friction", "patient.tissue_friction", kinds=_ORGAN_FMU),
+    FmuOwner("robot.fmu", "f_wall", "the abdominal wall (wall.f_wall with patient.wall, else 0)"),
+    FmuOwner("robot.fmu", "s_wall", "the abdominal wall (wall.s_wall with patient.wall, else 0)"),
+    FmuOwner("patient.fmu", "trocar_point", "rcm.point", "rcm.point"),
+    FmuOwner("patient.fmu", "tool_length", "tool.length", "tool.length"),
+    FmuOwner("patient.fmu", "k_wall", "patient.wall_stiffness", "patient.wall_stiffness"),
+    FmuOwner("patient.fmu", "c_wall", "patient.wall_damping", "patient.wall_damping"),
+    FmuOwner("patient.fmu", "f_seal", "patient.seal_friction", "patient.seal_friction"),
+    FmuOwner("patient.fmu", "wall_on", "patient.wall", "patient.wall"),
+    FmuOwner("patient.fmu", "p_tip", _TOOL.format("lwr.p_tip")),
+    FmuOwner("patient.fmu", "u_tool", _TOOL.format("lwr.u_tool")),
+    FmuOwner("patient.fmu", "v_tip", _TOOL.format("lwr.v_tip")),
+    FmuOwner("patient.fmu", "v_flange", _TOOL.format("lwr.v_flange")),
+    FmuOwner("patient.fmu", "d_trocar", _TROCAR.format("organ.d_trocar")),
+    FmuOwner("patient.fmu", "v_trocar", _TROCAR.format("organ.v_trocar")),
 )
 
 
@@ -353,7 +401,11 @@ def _check_fmu_tables(source: str, t: dict) -> None:
         names = ", ".join(map(str, t["disturbance"]["fmu"]))
         raise ScenarioError(f"{source}: field 'disturbance.fmu' sets {names} but disturbance.kind = 'none' has no "
                             f"OrganMotion FMU (set disturbance.kind or remove the table)")
-    for table in ("robot.fmu", "disturbance.fmu"):
+    if not t["patient"]["wall"] and t["patient"]["fmu"]:
+        names = ", ".join(map(str, t["patient"]["fmu"]))
+        raise ScenarioError(f"{source}: field 'patient.fmu' sets {names} but patient.wall = false has no "
+                            f"AbdominalWall FMU (set patient.wall = true or remove the table)")
+    for table in ("robot.fmu", "disturbance.fmu", "patient.fmu"):
         for name, value in _get(t, table).items():
             owner = fmu_owner(table, name, kind)
             if owner is None:
