@@ -82,7 +82,9 @@ def test_unknown_kind_is_rejected(tmp_path):
 
 def _fmpy_loop(scenario, ctrl_fmu, ctrl_params, stop_time):
     """The closed loop of build_system with the controller block replaced by the controller FMU, run with
-    FMPy's FMU2Slave: at each t_k read all outputs, set all inputs, step all FMUs (Jacobi)."""
+    FMPy's FMU2Slave: at each t_k read the outputs and set the inputs, then step all FMUs. Jacobi, but for
+    the FMUs with direct feedthrough (the abdominal wall's force, the organ's contact force): their outputs
+    are read after their inputs were set from t_k, as the master does."""
     fmus = ensure_fmus()
     robot = robot_mod.load(scenario.tool_length)
     q_start = closedloop.start_configuration(scenario, robot)
@@ -107,6 +109,8 @@ def _fmpy_loop(scenario, ctrl_fmu, ctrl_params, stop_time):
         slaves[name] = f
     links = [(a.component, a.variable, b.component, b.variable) for a, b in plan.connections
              if "ref" not in (a.component, b.component)]
+    feedthrough = ("organ", "wall")  # read last: their outputs at t_k depend on their inputs at t_k
+    links = [x for x in links if x[0] not in feedthrough] + [x for x in links if x[0] in feedthrough]
     h = scenario.step
     n = round(stop_time / h)
     tips = np.empty((n + 1, 3))
@@ -117,9 +121,11 @@ def _fmpy_loop(scenario, ctrl_fmu, ctrl_params, stop_time):
             tips[k] = slaves["lwr"].getReal(tip_vr)
             if k == n:
                 break
-            vals = [slaves[a].getReal([vrs[a][va][0]])[0] for a, va, _, _ in links]
-            for (_, _, b, vb), v in zip(links, vals):
-                slaves[b].setReal([vrs[b][vb][0]], [v])
+            first = [x for x in links if x[0] not in feedthrough]
+            for group in (first, links[len(first):]):
+                vals = [slaves[a].getReal([vrs[a][va][0]])[0] for a, va, _, _ in group]
+                for (_, _, b, vb), v in zip(group, vals):
+                    slaves[b].setReal([vrs[b][vb][0]], [v])
             for f in slaves.values():
                 f.doStep(currentCommunicationPoint=t, communicationStepSize=h)
     finally:

@@ -54,21 +54,21 @@ def test_export_is_valid_against_the_ssp_schemas(breathing):
     assert schema.validate(root), schema.error_log
     ssv = etree.XMLSchema(file=str(SCHEMA.with_name("SystemStructureParameterValues.xsd")))
     sets = list(root.iter("{http://ssp-standard.org/SSP1/SystemStructureParameterValues}ParameterSet"))
-    assert len(sets) == 3
+    assert len(sets) == 4  # lwr, organ, wall, ctrl
     for ps in sets:
         assert ssv.validate(etree.fromstring(etree.tostring(ps))), ssv.error_log
-    assert {"resources/LWR4plus.fmu", "resources/OrganMotion.fmu", "resources/MPCFuzzyController.fmu",
-            "resources/scenario.json"} <= names
+    assert {"resources/LWR4plus.fmu", "resources/OrganMotion.fmu", "resources/AbdominalWall.fmu",
+            "resources/MPCFuzzyController.fmu", "resources/scenario.json"} <= names
     # FMPy's own SSP reader (which validates too) sees the same system
     ssd = read_ssd(str(breathing), validate=True)
-    assert [c.name for c in ssd.system.elements] == ["lwr", "organ", "ctrl"]
+    assert [c.name for c in ssd.system.elements] == ["lwr", "organ", "wall", "ctrl"]
 
 
 def test_load_gives_the_closed_loop_of_build_system(breathing):
     sc, meta = ssp.scenario_of(breathing)
     assert sc.name == "breathing"
     system = ssp.load_ssp(breathing)
-    assert isinstance(system, System) and list(system.fmus) == ["lwr", "organ", "ctrl"] and not system.blocks
+    assert isinstance(system, System) and list(system.fmus) == ["lwr", "organ", "wall", "ctrl"] and not system.blocks
     e = ssp.experiment(breathing)
     assert (e.start_time, e.stop_time, e.step) == (0.0, 0.2, sc.step)
     robot = robot_mod.load(sc.tool_length)
@@ -85,6 +85,9 @@ def test_load_gives_the_closed_loop_of_build_system(breathing):
     assert ctrl["dt"] == sc.controller.dt and ctrl["delay"] is True and ctrl["mpc.p"] == 10
     assert ctrl["fuzzy.gamma[2]"] == sc.controller.fuzzy["gamma"][1]
     assert system.fmus["organ"].start["mode"] == 0
+    wall = system.fmus["wall"].start
+    assert [wall[f"trocar_point[{i}]"] for i in (1, 2, 3)] == list(sc.rcm_point)
+    assert wall["k_wall"] == sc.patient.wall_stiffness and wall["tool_length"] == sc.tool_length
 
 
 # OMSimulator is not run here: its package downloads its binaries from the OpenModelica build server

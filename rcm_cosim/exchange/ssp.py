@@ -3,7 +3,7 @@
 Archive layout written by :func:`export_ssp`::
 
     SystemStructure.ssd          the system (SSP 1.0 SystemStructureDescription)
-    resources/LWR4plus.fmu       plant FMUs (and resources/OrganMotion.fmu when used)
+    resources/LWR4plus.fmu       plant FMUs (and resources/OrganMotion.fmu, AbdominalWall.fmu when used)
     resources/<Controller>.fmu   the controller FMU (rcm_cosim.exchange.controller_fmu)
     resources/scenario.json      the scenario table, for the reference path and the metrics
 
