@@ -62,6 +62,48 @@ def test_outputs_written(tmp_path):
     assert not (tmp_path / "path.png").exists()  # figures: rcm_cosim.reporting.plots (test_reporting_plots)
 
 
+def test_breathing_reports_a_finite_wall_force(tmp_path):
+    """The abdominal wall in the flagship scenario: its force recorded and summarised (peak, RMS in N), the
+    wall's lateral offset is the RCM error of the metrics (computed independently from the tool and the
+    reference's moving RCM point)."""
+    r = closedloop.simulate(short("breathing", 1.5), out_dir=tmp_path, progress=False)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    peak, rms = summary["peak_wall_force_n"], summary["rms_wall_force_n"]
+    assert np.isfinite(peak) and np.isfinite(rms) and 0.0 < rms <= peak < 10.0
+    assert (peak, rms) == (r.wall.peak_wall_force_n, r.wall.rms_wall_force_n)
+    assert "AbdominalWall" in summary["versions"]["fmus"]
+    force = r.recording["wall.wall_force"]
+    assert peak == force.max() and rms == pytest.approx(np.sqrt(np.mean(force**2)), rel=1e-14)
+    e_wall = np.linalg.norm(r.recording.vector("wall.e_wall", 3), axis=1)
+    np.testing.assert_allclose(e_wall, r.e_rcm, rtol=0, atol=1e-15)
+    rec = Recording.from_csv(tmp_path / "signals.csv")
+    assert rec.unit("wall.wall_force") == "N"
+
+
+def test_without_the_wall_the_summary_has_no_wall_force(tmp_path):
+    s = short("experiment-one-sine", 0.3, **{"patient.wall": False})
+    r = closedloop.simulate(s, out_dir=tmp_path, progress=False)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert r.wall is None and summary["peak_wall_force_n"] is None and summary["rms_wall_force_n"] is None
+    assert "AbdominalWall" not in summary["versions"]["fmus"] and "wall.wall_force" not in r.recording.names
+
+
+def test_quasi_static_wall_force_is_stiffness_times_rcm_error():
+    """The paper's slow disturbance (0.25 Hz) without the fuzzy compensation moves the tool line off the
+    trocar by up to 0.2 mm; with the seal's friction off the wall force is the lateral spring plus its
+    damper, which at this speed is small: peak and RMS within 2 % of k e_rcm (measured 0.9 % and 0.6 %),
+    the samples' difference within 5 % in RMS (measured 3.3 %, from the arm's fast transients)."""
+    k = 800.0
+    s = short("experiment-two-sine", 6.0, **{"controller.kind": "mpc", "patient.seal_friction": 0.0,
+                                              "patient.wall_stiffness": k})
+    r = closedloop.simulate(s, progress=False)
+    force, spring = r.recording["wall.wall_force"], k * r.e_rcm
+    assert spring.max() > 0.1  # N: a real offset
+    assert r.wall.peak_wall_force_n == pytest.approx(spring.max(), rel=0.02)
+    assert r.wall.rms_wall_force_n == pytest.approx(np.sqrt(np.mean(spring**2)), rel=0.02)
+    assert np.sqrt(np.mean((force - spring) ** 2)) < 0.05 * np.sqrt(np.mean(spring**2))
+
+
 def test_unreachable_start_is_refused_before_the_run():
     s = short("experiment-one-sine", **{"trajectory.origin": [1.3, 0.0, 0.06], "rcm.point": [1.4, 0.0, 0.2]})
     with pytest.raises(ScenarioError, match="start pose unreachable"):
@@ -215,5 +257,7 @@ def test_long_run_metrics_are_over_every_sample_with_a_decimated_copy(tmp_path, 
     assert a.rmse_traj_mm == pytest.approx(b.rmse_traj_mm, rel=1e-13)
     assert a.rmse_rcm_mm == pytest.approx(b.rmse_rcm_mm, rel=1e-13)
     assert np.array_equal(r.e_traj, full.e_traj[::2])
+    assert r.wall.peak_wall_force_n == full.wall.peak_wall_force_n
+    assert r.wall.rms_wall_force_n == pytest.approx(full.wall.rms_wall_force_n, rel=1e-13)
     assert all(p.stat().st_size > 0 for p in result_figures(r))
     assert np.array_equal(r.recording.all_rows(["lwr.p_tip[2]"])["lwr.p_tip[2]"], full.recording["lwr.p_tip[2]"])

@@ -212,6 +212,64 @@ def test_tip_force_enters_as_jacobian_transpose(path, unzipdir):
     np.testing.assert_allclose(acc["xz"], acc["x"] + acc["z"], rtol=0, atol=1e-9 * np.abs(acc["xz"]).max())
 
 
+def test_flange_velocity_matches_pinocchio(path, unzipdir, pin_model):
+    """v_flange (the new output the abdominal wall needs) at 20 random states vs Pinocchio (1e-12 m/s)."""
+    pin, model = pin_model
+    data = model.createData()
+    flange = model.getFrameId("flange")
+    rng = np.random.default_rng(11)
+    lo, hi = lwr4plus.c_arrays()["LWR_Q_MIN"], lwr4plus.c_arrays()["LWR_Q_MAX"]
+    s = Slave(path, unzipdir)
+    try:
+        for _ in range(20):
+            q, qd = rng.uniform(lo, hi), rng.uniform(-1.0, 1.0, NJ)
+            s.fmu.reset()
+            s.init({**{f"q0[{i + 1}]": q[i] for i in range(NJ)}, **{f"qd0[{i + 1}]": qd[i] for i in range(NJ)}})
+            pin.forwardKinematics(model, data, q, qd)
+            pin.updateFramePlacements(model, data)
+            v = pin.getFrameVelocity(model, data, flange, pin.LOCAL_WORLD_ALIGNED).linear
+            np.testing.assert_allclose(s.real([f"v_flange[{i}]" for i in (1, 2, 3)]), v, rtol=0, atol=1e-12)
+    finally:
+        s.close()
+
+
+def _acceleration(path, unzipdir, start):
+    """der(qd) at t = 0, servo off, no gravity, at rest: M(q)^-1 times the external forces' torques."""
+    s = Slave(path, unzipdir)
+    try:
+        s.init({"servo_on": False, "gravity[3]": 0.0, **start})
+        return s.real([f"der(qd[{i}])" for i in range(1, NJ + 1)])
+    finally:
+        s.close()
+
+
+@pytest.mark.parametrize("s_wall", [0.0, 0.12, 0.3], ids=["tip", "middle", "flange"])
+def test_wall_force_enters_through_the_jacobian_of_its_tool_point(path, unzipdir, pin_model, s_wall):
+    """f_wall at s_wall from the tip: qdd = M^-1 J_p^T f with J_p Pinocchio's linear Jacobian of that tool
+    point (the flange frame's Jacobian shifted by (L - s_wall) z_flange) and M^-1 from Pinocchio's ABA; at
+    s_wall = 0 it is the tip force, at s_wall = L the flange's."""
+    pin, model = pin_model
+    model.gravity.linear[:] = 0.0
+    data = model.createData()
+    flange = model.getFrameId("flange")
+    q = np.array([0.3, 0.7, -0.4, -1.3, 0.5, 0.9, -0.2])
+    tool, f = 0.3, np.array([3.0, -2.0, 5.0])
+    start = {"tool_length": tool, "s_wall": s_wall, **{f"q0[{i + 1}]": q[i] for i in range(NJ)},
+             **{f"f_wall[{i}]": f[i - 1] for i in (1, 2, 3)}}
+    qdd = _acceleration(path, unzipdir, start)
+    J6 = pin.computeFrameJacobian(model, data, q, flange, pin.LOCAL_WORLD_ALIGNED)
+    z = data.oMf[flange].rotation[:, 2]
+    offset = (tool - s_wall) * z  # from the flange to the tool point
+    J_point = J6[:3] - pin.skew(offset) @ J6[3:]  # v_p = v_flange + omega x offset
+    want = pin.aba(model, data, q, np.zeros(NJ), J_point.T @ f)
+    assert np.abs(want).max() > 1e-2
+    np.testing.assert_allclose(qdd, want, rtol=0, atol=1e-9 * np.abs(want).max())
+    if s_wall == 0.0:  # the same force as f_tip, to rounding
+        tip = _acceleration(path, unzipdir, {**start, "f_wall[1]": 0.0, "f_wall[2]": 0.0, "f_wall[3]": 0.0,
+                                             **{f"f_tip[{i}]": f[i - 1] for i in (1, 2, 3)}})
+        np.testing.assert_allclose(qdd, tip, rtol=0, atol=1e-13 * np.abs(tip).max())
+
+
 def test_model_exchange_reports_limit_at_event(path):
     """ME: the joint 2 limit crossing is an event; the Integer flag changes there and stays set."""
     q_max = lwr4plus.c_arrays()["LWR_Q_MAX"][1]

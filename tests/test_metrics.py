@@ -93,3 +93,37 @@ def test_running_errors_refuse_what_summarise_refuses(bad):
     run.add(bad, np.zeros(bad.size))
     with pytest.raises(ValueError, match="metrics: (no samples|errors contain NaN)"):
         run.metrics()
+
+
+from rcm_cosim.app.metrics import RunningForce, summarise_force  # noqa: E402
+
+
+def test_wall_force_peak_and_rms_closed_form_and_running(tmp_path):
+    """Peak and RMS of the wall force: a sampled sine's RMS is A/sqrt(2) over whole periods; the running
+    observer over a recording that keeps 100 of 4000 rows gives the same (exact sums: math.fsum)."""
+    t = np.arange(4000) / 4000.0
+    f = 2.0 + 0.5 * np.sin(2 * np.pi * 8 * t)  # N; mean 2, amplitude 0.5
+    m = summarise_force(f)
+    assert m.peak_wall_force_n == pytest.approx(2.5, rel=1e-12)
+    assert m.rms_wall_force_n == pytest.approx(math.sqrt(4.0 + 0.125), rel=1e-12)
+    run = RunningForce()
+    rec = Recording([RunningForce.SIGNAL], path=tmp_path / "s.csv", keep_rows=100, chunk_rows=64, observers=[run])
+    for k, v in enumerate(f):
+        rec.append(k * 1e-3, [v])
+    rec.close()
+    assert not rec.complete
+    got = run.metrics()
+    assert run.count == 4000 and got.peak_wall_force_n == m.peak_wall_force_n
+    assert got.rms_wall_force_n == float(np.sqrt(math.fsum((f**2).tolist()) / f.size))
+    assert got.as_dict() == pytest.approx(m.as_dict(), rel=1e-14)
+
+
+@pytest.mark.parametrize("bad", [np.array([]), np.array([np.nan]), np.array([1.0, np.inf])],
+                         ids=["empty", "nan", "inf"])
+def test_wall_force_metrics_refuse_no_sample_and_non_finite(bad):
+    with pytest.raises(ValueError, match="metrics: (no wall-force samples|the wall force contains NaN)"):
+        summarise_force(bad)
+    run = RunningForce()
+    run.add(bad)
+    with pytest.raises(ValueError, match="metrics: (no wall-force samples|the wall force contains NaN)"):
+        run.metrics()

@@ -1,7 +1,8 @@
 """Tests of the OrganMotion FMU (rcm_cosim/plants/sources/OrganMotion) through its FMI 2.0 interface.
 
 Oracles: the closed forms of the motion models (Lujan et al. 1999, sinusoids) evaluated here in numpy,
-finite differences for the velocities, the contact law, seeds, and a second importer (libcosim).
+finite differences for the velocities, the contact law and its tangential friction, seeds, and a second
+importer (libcosim).
 """
 
 from __future__ import annotations
@@ -193,6 +194,53 @@ def test_contact_force(path, start_values):
     np.testing.assert_allclose(f, [0, 0, k * 0.004 + c * v[2]], rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("v_t", [(0.02, -0.01, 0.0), (0.0004, 0.0, 0.0), (1e-9, 2e-9, 0.0), (0.0, 0.0, 0.0)],
+                         ids=["sliding", "slow", "creep", "sticking"])
+def test_tissue_friction_closed_form(path, start_values, v_t):
+    """A tip pressed 4 mm into a tilted surface and sliding along it at v_t (tangent part of the given
+    velocity): f_contact = F_n n - mu F_n tanh(|v_t|/v_s) v_t/|v_t|, |tangential| <= mu F_n, 0 at rest."""
+    k, c = float(start_values["k_tissue"]), float(start_values["c_tissue"])
+    mu, v_s = float(start_values["mu_tissue"]), float(start_values["v_tissue_slip"])
+    point = np.array([float(start_values[n]) for n in vec("surface_point")])
+    tilt = np.array([0.3, -0.2, 1.0])
+    n = tilt / np.linalg.norm(tilt)
+    v = np.array(v_t) - (np.array(v_t) @ n) * n  # tangent to the surface
+    f, pen, _, _ = _contact(path, point - 0.004 * n, v, extra={f"surface_normal[{i}]": tilt[i - 1] for i in XYZ})
+    f_n = k * 0.004  # v is tangent: no damping term
+    speed = np.linalg.norm(v)
+    friction = -mu * f_n * math.tanh(speed / v_s) * v / speed if speed > 0 else np.zeros(3)
+    assert pen == pytest.approx(0.004, abs=1e-15)
+    np.testing.assert_allclose(f, f_n * n + friction, rtol=1e-12, atol=1e-15)
+    assert f @ n == pytest.approx(f_n, rel=1e-12)  # the normal push is unchanged
+    assert np.linalg.norm(f - (f @ n) * n) <= mu * f_n * (1 + 1e-12)
+
+
+def test_tissue_friction_is_relative_to_the_moving_tissue(path, start_values):
+    """At t = 1 s the breathing tissue moves sideways under a resting tip: friction drags the tip along with
+    the tissue (v_t = -v_tissue's tangent part); no friction without contact or with mu_tissue = 0."""
+    k, c, mu = (float(start_values[n]) for n in ("k_tissue", "c_tissue", "mu_tissue"))
+    v_s = float(start_values["v_tissue_slip"])
+    point = np.array([float(start_values[n]) for n in vec("surface_point")])
+    f, pen, d, v = _contact(path, point + [0.0, 0.0, d_at_1s(start_values) - 0.003], (0, 0, 0), t_end=1.0)
+    assert pen == pytest.approx(0.003, abs=1e-12)
+    f_n = k * 0.003 + c * v[2]
+    v_t = -v[:2]  # the tip's velocity relative to the tissue, tangent part (normal +z)
+    speed = np.linalg.norm(v_t)
+    assert speed > 1e-3
+    np.testing.assert_allclose(f[:2], -mu * f_n * math.tanh(speed / v_s) * v_t / speed, rtol=1e-10, atol=1e-15)
+    assert f[0] * v[0] > 0 and f[1] * v[1] > 0  # along the tissue's motion
+    f0, _, _, _ = _contact(path, point + [0.0, 0.0, d_at_1s(start_values) - 0.003], (0, 0, 0), t_end=1.0,
+                           extra={"mu_tissue": 0.0})
+    assert not f0[:2].any() and f0[2] == pytest.approx(f[2], rel=1e-15)
+    f_out, _, _, _ = _contact(path, point + [0.0, 0.0, 0.05], (0.05, 0.0, 0.0), t_end=1.0)
+    assert not f_out.any()
+
+
+def d_at_1s(start_values):
+    """The tissue's z displacement at t = 1 s (Lujan's shape, default n = 2, tau = 4 s, end-exhale at 0)."""
+    return float(start_values["b_resp[3]"]) * math.sin(math.pi * 1.0 / 4.0) ** 4
+
+
 def _case_nan_tip(s):
     s.init()
     s.set({"p_tip[2]": math.nan})
@@ -209,6 +257,10 @@ def _case_bad_mode(s):
     s.set({"mode": 2})
 
 
+def _case_zero_slip_speed(s):
+    s.set({"v_tissue_slip": 0.0})
+
+
 def _case_wrong_point(s):
     s.init()
     s.fmu.doStep(0.0, 0.1)
@@ -219,6 +271,7 @@ ERROR_CASES = {
     "nan-tip": (_case_nan_tip, ["fmi2SetReal", "p_tip[2]", "NaN"]),
     "zero-normal": (_case_zero_normal, ["fmi2ExitInitializationMode", "surface_normal"]),
     "mode-out-of-range": (_case_bad_mode, ["fmi2SetInteger", "mode", "maximum"]),
+    "zero-slip-speed": (_case_zero_slip_speed, ["v_tissue_slip", "> 0"]),
     "doStep-wrong-point": (_case_wrong_point, ["fmi2DoStep", "currentCommunicationPoint"]),
 }
 
