@@ -73,10 +73,11 @@ def readme_section() -> str:
 INTRO = """\
 ## Plant FMUs
 
-The two plants are FMUs built from C, for FMI 2.0 and FMI 3.0 (each one archive with Co-Simulation and
-Model Exchange, see [FMI 3.0](#fmi-30) below): `LWR4plus.fmu` (the arm with its joint servo and tool) and
-`OrganMotion.fmu` (breathing organ, trocar motion, tissue contact, or the paper's sinusoidal
-disturbance). Build them with
+The plants are FMUs built from C, for FMI 2.0 and FMI 3.0 (each one archive with Co-Simulation and
+Model Exchange, see [FMI 3.0](#fmi-30) below): `LWR4plus.fmu` (the arm with its joint servo and tool),
+`OrganMotion.fmu` (breathing organ, trocar motion, tissue contact with friction, or the paper's sinusoidal
+disturbance) and `AbdominalWall.fmu` (the abdominal wall at the trocar: it pushes the tool back when the
+tool line leaves the trocar point, and the trocar seal rubs along the tool). Build them with
 
 ```sh
 rcm-cosim build-fmus            # add --force to rebuild, --out-dir DIR to choose the folder

@@ -33,7 +33,7 @@ from rcm_cosim.studies.runner import run_report
 
 
 def cmd_build_fmus(args: argparse.Namespace) -> int:
-    """Build the plant FMUs (LWR4plus, OrganMotion) and print their paths."""
+    """Build the plant FMUs (rcm_cosim.plants.build.FMU_NAMES) and print their paths."""
     versions = ("2.0", "3.0") if args.fmi_version == "all" else (args.fmi_version,)
     for version in versions:
         paths = build_fmus(out_dir=args.out_dir, force=args.force, fmi_version=version)
@@ -224,9 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     p = sub.add_parser("build-fmus", **subparser_kwargs(
-        "build-fmus", "build the plant FMUs (LWR4plus.fmu, OrganMotion.fmu)",
+        "build-fmus", "build the plant FMUs (LWR4plus.fmu, OrganMotion.fmu, AbdominalWall.fmu)",
         "Build the plant FMUs (LWR4plus.fmu: the arm with its joint servo and tool; OrganMotion.fmu: breathing "
-        "organ, trocar motion, tissue contact) from their C sources, for FMI 2.0 and 3.0, and print their paths. "
+        "organ, trocar motion, tissue contact; AbdominalWall.fmu: the abdominal wall and trocar seal on the "
+        "tool) from their C sources, for FMI 2.0 and 3.0, and print their paths. "
         "Every command builds them on first use too; an FMU is rebuilt only when one of its inputs changed."))
     p.add_argument("--out-dir", default=None,
                    help="output folder (default: build/fmus in a checkout, else a user cache; $RCM_COSIM_FMU_DIR)")
