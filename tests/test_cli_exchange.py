@@ -35,7 +35,8 @@ def test_export_ssp_and_compare(tmp_path, capsys):
     out = tmp_path / "loop.ssp"
     assert main(["export-ssp", "experiment-one-sine", "--out", str(out), "--stop-time", "0.05"]) == 0
     text = capsys.readouterr().out
-    assert "3 components" not in text and "2 components (lwr, ctrl)" in text and "SSP 1.0 schemas" in text
+    # no disturbance: no OrganMotion FMU; the abdominal wall is there (patient.wall, default on)
+    assert "4 components" not in text and "3 components (lwr, wall, ctrl)" in text and "SSP 1.0 schemas" in text
     assert ssp.experiment(out).stop_time == 0.05
     assert main(["compare-engines", str(out), "--engines", "master", "fmpy"]) == 0
     lines = capsys.readouterr().out.splitlines()
