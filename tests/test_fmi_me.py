@@ -130,8 +130,9 @@ def test_state_event_at_a_joint_limit(lwr):
 def test_me_plant_in_the_master_closed_loop():
     """The master runs the LWR4plus ME FMU as a block (MEBlock) in the scenario's loop; the tip path is
     the CS run's."""
+    # the arm alone (no abdominal wall FMU): the loop of the arm plant and the blocks
     sc = scn.replace(scn.load("experiment-one-sine"), **{"controller.kind": "mpc", "run.stop_time": 0.15,
-                                                          "trajectory.hold": 0.02})
+                                                          "trajectory.hold": 0.02, "patient.wall": False})
     fmus = ensure_fmus()
     robot = robot_mod.load(sc.tool_length)
     q_start = closedloop.start_configuration(sc, robot)

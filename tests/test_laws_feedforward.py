@@ -91,7 +91,10 @@ def test_servo_model_takes_the_scenario_servo():
 
 @pytest.mark.parametrize("kind", ["mpc", "decoupled"])
 def test_feedforward_removes_most_of_the_servo_lag(kind):
-    s = scenario.replace(scenario.load("experiment-one-sine"), **{"run.stop_time": 3.0, "controller.kind": kind})
+    # the servo lag alone, without the abdominal wall: the feedforward models the servo, not the patient
+    # (with the wall on, its seal friction leaves about 2.5 um of tip error and the ratio falls to 2.3-2.7)
+    s = scenario.replace(scenario.load("experiment-one-sine"), **{"run.stop_time": 3.0, "controller.kind": kind,
+                                                                  "patient.wall": False})
     on = closedloop.simulate(scenario.replace(s, **{"controller.servo_feedforward": True}), progress=False)
     off = closedloop.simulate(scenario.replace(s, **{"controller.servo_feedforward": False}), progress=False)
     assert on.metrics.rmse_traj_mm < off.metrics.rmse_traj_mm / 5

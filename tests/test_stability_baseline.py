@@ -78,7 +78,9 @@ def test_unknown_channel_is_refused(setup):
 
 
 def _run(s, k_rcm):
-    run = scenario.replace(s, **{"controller.kind": "decoupled", "run.stop_time": 4.0,
+    # without the abdominal wall: the linear model has none, and the wall's lateral spring-damper at the
+    # trocar steadies the RCM channel (with it, 1.2 times this limit still ends with 0.015 mm)
+    run = scenario.replace(s, **{"controller.kind": "decoupled", "run.stop_time": 4.0, "patient.wall": False,
                                  "controller.servo_feedforward": False,
                                  "controller.decoupled": {**s.controller.decoupled, "k_rcm": k_rcm}})
     try:
