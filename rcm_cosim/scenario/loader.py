@@ -35,6 +35,10 @@ Sections
                   rcm_cosim.laws.feedforward; both controllers), ``[controller.mpc]`` (with command: paper or
                   pivot, rcm_cosim.blocks.mpc_fuzzy), ``[controller.fuzzy]``,
                   ``[controller.decoupled]``, ``[controller.ik]``
+``[patient]``     wall (the AbdominalWall FMU: the abdominal wall pushes back when the tool line leaves the
+                  trocar point, the trocar seal rubs along the tool), wall_stiffness (N/m), wall_damping
+                  (N s/m), seal_friction (N), tissue_friction (the tip sliding on the tissue, OrganMotion's
+                  mu_tissue); ``[patient.fmu]``: AbdominalWall FMU parameter values by variable name
 ``[disturbance]`` kind: none, paper (the paper's periodic sinusoid entering the virtual tool state,
                   eq. 11) or organ (the OrganMotion FMU moves the tissue and the trocar and pushes on the
                   tip); amplitude (m, per axis), frequency (Hz); ``[disturbance.fmu]``: OrganMotion FMU
@@ -58,8 +62,8 @@ from rcm_cosim.model.trajectory import Trajectory, path
 from rcm_cosim.scenario.schema import ARM_FMUS, CONTROLLERS, DISTURBANCES, PROFILES, SCHEMA, ScenarioError, validate
 
 __all__ = ["ARM_FMUS", "CONTROLLERS", "DISTURBANCES", "PROFILES", "SCHEMA", "ControllerConfig", "Disturbance",
-           "Plant", "Scenario", "ScenarioError", "arm_parameters", "check_geometry", "from_table", "load",
-           "lwr_parameters", "packaged", "plant_link_set", "replace"]
+           "Patient", "Plant", "Scenario", "ScenarioError", "arm_parameters", "check_geometry", "from_table", "load",
+           "lwr_parameters", "packaged", "plant_link_set", "replace", "wall_parameters"]
 
 #: Most path samples of the geometry check (:func:`check_geometry`).
 GEOMETRY_SAMPLES = 200_001
@@ -117,6 +121,18 @@ class Plant:
 
 
 @dataclass(frozen=True)
+class Patient:
+    """``[patient]``, defaults filled in: the abdominal wall at the trocar and the tissue's friction."""
+
+    wall: bool  # the AbdominalWall FMU is in the loop
+    wall_stiffness: float  # N/m, lateral
+    wall_damping: float  # N s/m, lateral
+    seal_friction: float  # N, Coulomb friction of the trocar seal along the tool
+    tissue_friction: float  # 1, friction coefficient of the tip on the tissue
+    fmu: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A fully resolved, validated scenario (all defaults filled in)."""
 
@@ -135,6 +151,7 @@ class Scenario:
     plant: Plant
     controller: ControllerConfig
     disturbance: Disturbance
+    patient: Patient
     raw: dict  # the table as read (after `extends`), for `replace`
     config: dict  # every field with defaults filled in, for summaries
 
@@ -217,6 +234,7 @@ def from_table(table: dict, source: str = "<table>") -> Scenario:
                                     fuzzy=ctl["fuzzy"], decoupled=ctl["decoupled"], ik=ctl["ik"]),
         disturbance=Disturbance(kind=dist["kind"], amplitude=dist["amplitude"], frequency=dist["frequency"],
                                 fmu=dist["fmu"]),
+        patient=Patient(**t["patient"]),
         raw=table,
         config=t,
     )
@@ -320,6 +338,18 @@ def arm_parameters(scenario: Scenario) -> dict:
     start.update({"seed": p.seed, "noise_on": p.noise, "saturate": p.saturate, "command_latency": p.command_latency,
                   "measurement_latency": p.measurement_latency})
     start.update(lwr4plus.fmu_link_parameters(plant_link_set(scenario)))
+    return start
+
+
+def wall_parameters(scenario: Scenario) -> dict:
+    """The AbdominalWall FMU parameter start values a scenario sets: its fields'
+    (:data:`~rcm_cosim.scenario.schema.FMU_OWNERS`: the trocar at rest is ``rcm.point``, the tool is
+    ``tool.length`` long) and its free-form ``[patient.fmu]``, which the loader has checked do not overlap."""
+    p = scenario.patient
+    start = {"tool_length": scenario.tool_length, "k_wall": p.wall_stiffness, "c_wall": p.wall_damping,
+             "f_seal": p.seal_friction, "wall_on": p.wall}
+    start.update({f"trocar_point[{i}]": float(v) for i, v in enumerate(scenario.rcm_point, start=1)})
+    start.update(p.fmu)
     return start
 
 
