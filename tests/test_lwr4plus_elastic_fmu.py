@@ -144,6 +144,19 @@ def test_static_deflection_is_gravity_over_joint_stiffness(path, unzipdir, defau
     assert np.abs(q - q_ref).max() > 1e-4  # the heavier plant does sag below its command
 
 
+def test_gravity_compensation_settles_the_links_at_the_command(path, unzipdir, defaults):
+    """When the plant's links are the joint controller's model (the default set), the motor-side
+    gravity compensation theta_d = q_c + K_J^-1 g(q_c) puts the links at rest exactly at the command,
+    although every spring is deflected by K_J^-1 g (millirad): measured 2e-11 rad, the residual of the
+    controller's two fixed-point steps for q_bar. (The command's rate is clipped, `saturate`, so that
+    the light wrist does not over-speed on the step.)"""
+    q_ref = oracle.vector(defaults, "q_ref") + np.array([0.02, -0.03, 0.02, 0.03, -0.02, 0.02, 0.03])
+    rows = run(path, unzipdir, {**QUIET, "saturate": True, **array_start("q_ref", q_ref)}, 3000, Q + QD + THETA)
+    q, qd, theta = (rows[-1, k * NJ:(k + 1) * NJ] for k in range(3))
+    assert np.abs(qd).max() < 1e-9
+    assert np.abs(theta - q).max() > 1e-3  # deflected springs
+    np.testing.assert_allclose(q, q_ref, rtol=0, atol=1e-9)
+
 class MEPoint:
     """The FMU's Model Exchange derivatives as a function of its continuous states (FMPy, raw)."""
 
@@ -548,17 +561,19 @@ def _overspeed_start(defaults, saturate: bool) -> dict:
 
 
 def test_velocity_stop_ends_the_run_with_its_message(path, unzipdir, defaults):
-    """Over-speed stops the arm: the step ends at the time the limit was passed with fmi2Discard and
-    fmi2Terminated, the log names joint, speed, limit and time, `safety_stop` holds the joint; the
-    speeds recorded up to the previous communication point were all within their limits."""
+    """Over-speed stops the arm: the step ends with fmi2Discard and fmi2Terminated between the last
+    joint-control tick within the limit and the first one beyond it (communication steps of one tick,
+    so every tick's speed is seen), the log names joint, speed (the speed at the stop), limit and time
+    (the FMU's time), and `safety_stop` holds the joint."""
     qd_max = lwr4plus.c_arrays()["LWR_QD_MAX"]
+    h = 1.0 / defaults["control_rate"]
     s = Slave(path, unzipdir)
-    speeds = []
+    speeds = [np.zeros(NJ)]
     try:
         s.init(_overspeed_start(defaults, saturate=False))
         with pytest.raises(FMICallException) as err:
-            for k in range(1000):
-                s.fmu.doStep(k * H, H)
+            for k in range(3000):
+                s.fmu.doStep(k * h, h)
                 speeds.append(s.real(QD))
         assert err.value.status == 2  # fmi2Discard
         assert s.fmu.getBooleanStatus(3)  # fmi2Terminated
@@ -568,19 +583,17 @@ def test_velocity_stop_ends_the_run_with_its_message(path, unzipdir, defaults):
         time_out = s.real(["time"])[0]
     finally:
         s.close()
-    found = [STOP_MESSAGE.search(m) for _, m in s.messages]
-    found = [m for m in found if m]
+    found = [m for m in (STOP_MESSAGE.search(m) for _, m in s.messages) if m]
     assert len(found) == 1, s.messages
     joint, speed, limit, limit_deg, t_msg = found[0].groups()
     assert int(joint) == 4 == stop_joint
-    assert float(limit) == pytest.approx(qd_max[3], abs=0.006) and int(limit_deg) == 128
-    assert abs(float(speed)) >= qd_max[3] * (1 - 1e-3)
-    assert abs(qd_at_stop[3]) == pytest.approx(abs(float(speed)), rel=1e-2)
-    k = len(speeds)  # steps completed before the stopping one
-    assert k * H < t_stop <= (k + 1) * H and time_out == t_stop
-    assert float(t_msg) == pytest.approx(t_stop, abs=1e-3)
-    assert 0.005 < t_stop < 0.5
+    assert float(limit) == pytest.approx(qd_max[3], rel=1e-6) and int(limit_deg) == 128
+    assert abs(float(speed)) == pytest.approx(abs(qd_at_stop[3]), rel=1e-5) and abs(qd_at_stop[3]) >= qd_max[3]
+    assert float(t_msg) == pytest.approx(t_stop, rel=1e-8) and time_out == t_stop
+    k = len(speeds) - 1  # ticks completed within the limits
     assert np.all(np.abs(np.array(speeds)) <= qd_max), "a limit was passed earlier without a stop"
+    assert k * h < t_stop <= (k + 1) * h * (1 + 1e-12)
+    assert 0.005 < t_stop < 0.5
 
 
 def test_saturate_clips_instead_of_stopping(path, unzipdir, defaults):
