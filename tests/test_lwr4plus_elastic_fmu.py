@@ -419,6 +419,10 @@ def test_quantisation_step_is_exact(path, unzipdir, defaults):
         assert err.max() <= 0.5 * quantum * (1 + 1e-9)
         assert err.max() > 0.4 * quantum  # quantised, not passed through
     assert np.unique(q_msr[:, 1]).size > 50  # joint 2 moved through many steps
+    # the default sensors (noise, then quantisation): still whole quanta
+    rows = run(path, unzipdir, {}, 100, Q_MSR + TAU_MSR)
+    for measured, quantum in ((rows[:, :NJ], defaults["position_quantum"]), (rows[:, NJ:], defaults["torque_quantum"])):
+        assert quantum > 0 and np.array_equal(np.rint(measured / quantum) * quantum, measured)
 
 
 def _noise_run(path, unzipdir, seed: int, n: int, extra=None) -> dict:
@@ -598,7 +602,9 @@ def test_velocity_stop_ends_the_run_with_its_message(path, unzipdir, defaults):
 
 def test_saturate_clips_instead_of_stopping(path, unzipdir, defaults):
     """With `saturate` the same command runs to the end: no stop, the joint's progress is bounded by its
-    limit times the time (the command's rate is clipped), and it arrives at the command."""
+    limit times the time (the command's rate is clipped; the link lags it, measured 2.2 mrad), and it
+    arrives at the command. The link's own speed may pass the limit while it catches up with the
+    ramp (measured 1.07 times the limit): clipping the command does not clip the link."""
     qd_max = lwr4plus.c_arrays()["LWR_QD_MAX"][3]
     start = _overspeed_start(defaults, saturate=True)
     s = Slave(path, unzipdir)
@@ -615,7 +621,7 @@ def test_saturate_clips_instead_of_stopping(path, unzipdir, defaults):
     q4, qd4 = np.array(rows).T
     t = H * np.arange(1, q4.size + 1)
     travel = np.abs(q4 - defaults["q0[4]"])
-    assert np.all(travel <= qd_max * t + 0.01), (travel - qd_max * t).max()
+    assert np.all(travel <= qd_max * t + 1e-9), (travel - qd_max * t).max()
     assert np.abs(qd4).max() <= 1.1 * qd_max, np.abs(qd4).max() / qd_max
     assert abs(q4[-1] - start["q_ref[4]"]) < 1e-3
 
