@@ -99,7 +99,12 @@ def main(argv=None) -> None:
     internal = "each FMU's default" if args.h_internal is None else f"{args.h_internal:g} s"
     print(f"{n} steps of {h * 1e3:g} ms, h_internal = {internal}, best of {args.repeat}")
     for name, (slave, sim) in times.items():
-        print(f"{name}:")
+        md = read_model_description(str(fmu_path(name)))
+        own = {v.name: v.start for v in md.modelVariables}
+        detail = f"h_internal {args.h_internal or float(own['h_internal']):g} s"
+        if "control_rate" in own:
+            detail += f", joint control {float(own['control_rate']):g} Hz"
+        print(f"{name} ({detail}):")
         print(f"  FMU2Slave loop (setReal 17, doStep, getReal 41): {slave / n * 1e6:8.2f} us/step")
         print(f"  fmpy.simulate_fmu (same FMU and horizon):        {sim / n * 1e6:8.2f} us/step")
         print(f"  ratio simulate_fmu / FMU2Slave loop:            {sim / slave:8.2f}")
