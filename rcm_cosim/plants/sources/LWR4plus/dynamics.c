@@ -222,6 +222,29 @@ static void rnea_geom(const LwrLinks *L, const joint_geom g[LWR_NJ], const doubl
     }
 }
 
+/* The Newton-Euler recursion at rest (qd = qdd = 0, no external force): the gravity torques g(q), the
+ * same numbers as rnea_geom with zero rates (the terms dropped here are exact zeros there). */
+static void gravity_geom(const LwrLinks *L, const joint_geom g[LWR_NJ], const double gravity[3], double tau[LWR_NJ])
+{
+    vec3 f[LWR_NJ], n[LWR_NJ];
+    vec3 a = v3(-gravity[0], -gravity[1], -gravity[2]);
+    int i;
+    for (i = 0; i < LWR_NJ; ++i) {
+        const LwrLink *k = &L->link[i];
+        a = rot_t(&g[i], a);
+        f[i] = scale(a, k->m);
+        n[i] = cross(v3(k->h[0], k->h[1], k->h[2]), a);
+    }
+    for (i = LWR_NJ - 1; i >= 0; --i) {
+        const joint_geom *p = &g[i];
+        tau[i] = dot(p->z, n[i]) + dot(p->v, f[i]);
+        if (i > 0) {
+            n[i - 1] = add(n[i - 1], rot(p, add(n[i], cross(p->r, f[i]))));
+            f[i - 1] = add(f[i - 1], rot(p, f[i]));
+        }
+    }
+}
+
 /* Composite-rigid-body mass matrix on precomputed geometry (M fully filled, symmetric). */
 static void crba_geom(const LwrLinks *L, const joint_geom g[LWR_NJ], double M[LWR_NJ * LWR_NJ])
 {
@@ -399,7 +422,7 @@ void lwr_gravity_links(const LwrLinks *L, const double q[LWR_NJ], const double g
 {
     joint_geom g[LWR_NJ];
     geometry_links(L, q, g);
-    rnea_geom(L, g, zeros, zeros, gravity, NULL, g_out);
+    gravity_geom(L, g, gravity, g_out);
 }
 
 int lwr_forward_dynamics_links(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
