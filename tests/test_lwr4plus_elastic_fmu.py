@@ -144,6 +144,19 @@ def test_static_deflection_is_gravity_over_joint_stiffness(path, unzipdir, defau
     assert np.abs(q - q_ref).max() > 1e-4  # the heavier plant does sag below its command
 
 
+def test_gravity_compensation_settles_the_links_at_the_command(path, unzipdir, defaults):
+    """When the plant's links are the joint controller's model (the default set), the motor-side
+    gravity compensation theta_d = q_c + K_J^-1 g(q_c) puts the links at rest exactly at the command,
+    although every spring is deflected by K_J^-1 g (millirad): measured 2e-11 rad, the residual of the
+    controller's two fixed-point steps for q_bar. (The command's rate is clipped, `saturate`, so that
+    the light wrist does not over-speed on the step.)"""
+    q_ref = oracle.vector(defaults, "q_ref") + np.array([0.02, -0.03, 0.02, 0.03, -0.02, 0.02, 0.03])
+    rows = run(path, unzipdir, {**QUIET, "saturate": True, **array_start("q_ref", q_ref)}, 3000, Q + QD + THETA)
+    q, qd, theta = (rows[-1, k * NJ:(k + 1) * NJ] for k in range(3))
+    assert np.abs(qd).max() < 1e-9
+    assert np.abs(theta - q).max() > 1e-3  # deflected springs
+    np.testing.assert_allclose(q, q_ref, rtol=0, atol=1e-9)
+
 class MEPoint:
     """The FMU's Model Exchange derivatives as a function of its continuous states (FMPy, raw)."""
 
@@ -406,6 +419,10 @@ def test_quantisation_step_is_exact(path, unzipdir, defaults):
         assert err.max() <= 0.5 * quantum * (1 + 1e-9)
         assert err.max() > 0.4 * quantum  # quantised, not passed through
     assert np.unique(q_msr[:, 1]).size > 50  # joint 2 moved through many steps
+    # the default sensors (noise, then quantisation): still whole quanta
+    rows = run(path, unzipdir, {}, 100, Q_MSR + TAU_MSR)
+    for measured, quantum in ((rows[:, :NJ], defaults["position_quantum"]), (rows[:, NJ:], defaults["torque_quantum"])):
+        assert quantum > 0 and np.array_equal(np.rint(measured / quantum) * quantum, measured)
 
 
 def _noise_run(path, unzipdir, seed: int, n: int, extra=None) -> dict:
@@ -548,17 +565,19 @@ def _overspeed_start(defaults, saturate: bool) -> dict:
 
 
 def test_velocity_stop_ends_the_run_with_its_message(path, unzipdir, defaults):
-    """Over-speed stops the arm: the step ends at the time the limit was passed with fmi2Discard and
-    fmi2Terminated, the log names joint, speed, limit and time, `safety_stop` holds the joint; the
-    speeds recorded up to the previous communication point were all within their limits."""
+    """Over-speed stops the arm: the step ends with fmi2Discard and fmi2Terminated between the last
+    joint-control tick within the limit and the first one beyond it (communication steps of one tick,
+    so every tick's speed is seen), the log names joint, speed (the speed at the stop), limit and time
+    (the FMU's time), and `safety_stop` holds the joint."""
     qd_max = lwr4plus.c_arrays()["LWR_QD_MAX"]
+    h = 1.0 / defaults["control_rate"]
     s = Slave(path, unzipdir)
-    speeds = []
+    speeds = [np.zeros(NJ)]
     try:
         s.init(_overspeed_start(defaults, saturate=False))
         with pytest.raises(FMICallException) as err:
-            for k in range(1000):
-                s.fmu.doStep(k * H, H)
+            for k in range(3000):
+                s.fmu.doStep(k * h, h)
                 speeds.append(s.real(QD))
         assert err.value.status == 2  # fmi2Discard
         assert s.fmu.getBooleanStatus(3)  # fmi2Terminated
@@ -568,24 +587,24 @@ def test_velocity_stop_ends_the_run_with_its_message(path, unzipdir, defaults):
         time_out = s.real(["time"])[0]
     finally:
         s.close()
-    found = [STOP_MESSAGE.search(m) for _, m in s.messages]
-    found = [m for m in found if m]
+    found = [m for m in (STOP_MESSAGE.search(m) for _, m in s.messages) if m]
     assert len(found) == 1, s.messages
     joint, speed, limit, limit_deg, t_msg = found[0].groups()
     assert int(joint) == 4 == stop_joint
-    assert float(limit) == pytest.approx(qd_max[3], abs=0.006) and int(limit_deg) == 128
-    assert abs(float(speed)) >= qd_max[3] * (1 - 1e-3)
-    assert abs(qd_at_stop[3]) == pytest.approx(abs(float(speed)), rel=1e-2)
-    k = len(speeds)  # steps completed before the stopping one
-    assert k * H < t_stop <= (k + 1) * H and time_out == t_stop
-    assert float(t_msg) == pytest.approx(t_stop, abs=1e-3)
-    assert 0.005 < t_stop < 0.5
+    assert float(limit) == pytest.approx(qd_max[3], rel=1e-6) and int(limit_deg) == 128
+    assert abs(float(speed)) == pytest.approx(abs(qd_at_stop[3]), rel=1e-5) and abs(qd_at_stop[3]) >= qd_max[3]
+    assert float(t_msg) == pytest.approx(t_stop, rel=1e-8) and time_out == t_stop
+    k = len(speeds) - 1  # ticks completed within the limits
     assert np.all(np.abs(np.array(speeds)) <= qd_max), "a limit was passed earlier without a stop"
+    assert k * h < t_stop <= (k + 1) * h * (1 + 1e-12)
+    assert 0.005 < t_stop < 0.5
 
 
 def test_saturate_clips_instead_of_stopping(path, unzipdir, defaults):
     """With `saturate` the same command runs to the end: no stop, the joint's progress is bounded by its
-    limit times the time (the command's rate is clipped), and it arrives at the command."""
+    limit times the time (the command's rate is clipped; the link lags it, measured 2.2 mrad), and it
+    arrives at the command. The link's own speed may pass the limit while it catches up with the
+    ramp (measured 1.07 times the limit): clipping the command does not clip the link."""
     qd_max = lwr4plus.c_arrays()["LWR_QD_MAX"][3]
     start = _overspeed_start(defaults, saturate=True)
     s = Slave(path, unzipdir)
@@ -602,7 +621,7 @@ def test_saturate_clips_instead_of_stopping(path, unzipdir, defaults):
     q4, qd4 = np.array(rows).T
     t = H * np.arange(1, q4.size + 1)
     travel = np.abs(q4 - defaults["q0[4]"])
-    assert np.all(travel <= qd_max * t + 0.01), (travel - qd_max * t).max()
+    assert np.all(travel <= qd_max * t + 1e-9), (travel - qd_max * t).max()
     assert np.abs(qd4).max() <= 1.1 * qd_max, np.abs(qd4).max() / qd_max
     assert abs(q4[-1] - start["q_ref[4]"]) < 1e-3
 
