@@ -198,29 +198,36 @@ def test_servo_holds_reference_and_compensates_gravity(path, unzipdir, pin_model
         s.close()
 
 
-def test_position_limit_clamps_command_and_reports(path, unzipdir):
-    """A command beyond the joint 2 limit is clamped: the joint settles at the limit and reports flag 1."""
+def test_position_limit_clamps_command_and_reports(arm_path, arm_dir):
+    """A command beyond the joint 2 limit is clamped: the joint settles at the limit, and flag 1 is set at
+    exactly the communication points where joint 2 is at or beyond its limit (the ideal arm rests on
+    its end stop 4e-16 rad beyond; the elastic arm overshoots by about 1 mrad and comes to rest 5e-11 rad
+    inside, its links placed by its gravity compensation)."""
     q_max = lwr4plus.c_arrays()["LWR_Q_MAX"][1]
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
+    q2, flag = [], []
     try:
-        s.init({"q_ref[2]": q_max + 0.5})
+        s.init({"q_ref[2]": q_max + 0.5, **large_steps(arm_path)})
         limit_vr = [s.vr[f"limit[{i}]"] for i in range(1, 8)]
         assert s.fmu.getInteger(limit_vr) == [0] * 7
         for k in range(3000):
             s.fmu.doStep(k * 1e-3, 1e-3)
-        q2 = s.real(["q[2]"])[0]
-        assert abs(q2 - q_max) < 0.02  # servo (and end stop) hold it at the limit, not 0.5 rad beyond
-        assert s.fmu.getInteger(limit_vr)[1] & 1 == 1
+            q2.append(s.real(["q[2]"])[0])
+            flag.append(s.fmu.getInteger(limit_vr)[1] & 1)
     finally:
         s.close()
+    q2, flag = np.array(q2), np.array(flag)
+    assert abs(q2[-1] - q_max) < 0.02  # servo (and end stop) hold it at the limit, not 0.5 rad beyond
+    assert flag.any() and np.array_equal(flag == 1, q2 >= q_max)
 
 
-def test_velocity_limit_is_reported(path, unzipdir):
-    """Free wrist spun faster than its limit: flag 2 (over-speed is reported, not stopped)."""
+def test_velocity_limit_is_reported(arm_path, arm_dir):
+    """Free wrist spun faster than its limit: flag 2 (over-speed is reported, not stopped; the elastic
+    arm with `saturate`, without which it makes a safety stop, see test_lwr4plus_elastic_fmu)."""
     qd_max = lwr4plus.c_arrays()["LWR_QD_MAX"][6]
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
     try:
-        s.init({"servo_on": False, "qd0[7]": 1.5 * qd_max, "friction_scale": 0.0})
+        s.init({"servo_on": False, "qd0[7]": 1.5 * qd_max, "friction_scale": 0.0, **large_steps(arm_path)})
         s.fmu.doStep(0.0, 1e-3)
         assert s.fmu.getInteger([s.vr["limit[7]"]])[0] & 2 == 2
     finally:
