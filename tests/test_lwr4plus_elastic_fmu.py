@@ -479,6 +479,19 @@ def test_same_seed_same_run_other_seed_other_noise(path, unzipdir):
 
 
 
+def test_true_signals_do_not_see_the_sensor_noise(path, unzipdir, defaults):
+    """The noise is on the FRI measurements only: with it on (two seeds) or off, the true link and motor
+    states and the joint torque of a step response are the same bit for bit, the measured ones are not."""
+    true, measured = Q + QD + THETA + THETAD + TAU_J, Q_MSR + TAU_MSR
+    command = _step_command(0, 2, defaults["q_ref[2]"] + 0.02)
+    runs = [run(path, unzipdir, {"noise_on": on, "seed": seed}, 200, true + measured, command)
+            for on, seed in ((False, 1), (True, 1), (True, 2))]
+    n = len(true)
+    assert np.ptp(runs[0][:, 1]) > 0.01  # joint 2 moved
+    for other in runs[1:]:
+        assert np.array_equal(other[:, :n], runs[0][:, :n])
+        assert np.mean(other[:, n:] != runs[0][:, n:]) > 0.9
+
 def test_fmu_state_restores_the_noise_generator(path, unzipdir):
     """Rewinding to a saved (or serialised and restored) state reproduces the next steps bit for bit,
     the measured (noisy, delayed) signals included: the generator's state and the latency buffers are
