@@ -100,7 +100,6 @@ def test_oracle_rebuilds_the_urdf_from_table_values():
         np.testing.assert_allclose(oracle.gravity_torque(ours, a), oracle.gravity_torque(urdf, a), rtol=0, atol=1e-12)
 
 
-
 def test_oracle_agrees_with_the_package_model_of_the_realistic_set():
     """Two routes to the plant's Pinocchio model agree: the oracle's (FMU start values put into the
     shipped URDF's model) and the package's (robot.load_arm: a URDF written from the set)."""
@@ -113,6 +112,7 @@ def test_oracle_agrees_with_the_package_model_of_the_realistic_set():
                                    atol=1e-14)
         np.testing.assert_allclose(oracle.gravity_torque(ours, a), robot.gravity_torque(theirs, data, a),
                                    rtol=1e-12, atol=1e-12)
+
 
 # ----------------------------------------------------------------------------- statics and modes
 
@@ -156,6 +156,7 @@ def test_gravity_compensation_settles_the_links_at_the_command(path, unzipdir, d
     assert np.abs(qd).max() < 1e-9
     assert np.abs(theta - q).max() > 1e-3  # deflected springs
     np.testing.assert_allclose(q, q_ref, rtol=0, atol=1e-9)
+
 
 class MEPoint:
     """The FMU's Model Exchange derivatives as a function of its continuous states (FMPy, raw)."""
@@ -246,7 +247,6 @@ def test_locked_motor_modes_match_pinocchio(path, unzipdir, defaults, case):
         key = lambda z: (round(z.imag, 3), z.real)  # noqa: E731
         np.testing.assert_allclose(sorted(eig, key=key), sorted(expected, key=key), rtol=1e-6,
                                    atol=1e-6 * np.abs(expected).max())
-
 
 
 # ----------------------------------------------------------------------------- the rigid limit
