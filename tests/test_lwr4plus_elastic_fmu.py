@@ -478,7 +478,6 @@ def test_same_seed_same_run_other_seed_other_noise(path, unzipdir):
         assert abs(r) < 5 / math.sqrt(a[key].size), r  # independent draws
 
 
-
 def test_true_signals_do_not_see_the_sensor_noise(path, unzipdir, defaults):
     """The noise is on the FRI measurements only: with it on (two seeds) or off, the true link and motor
     states and the joint torque of a step response are the same bit for bit, the measured ones are not."""
