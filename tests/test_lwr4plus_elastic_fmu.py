@@ -100,7 +100,6 @@ def test_oracle_rebuilds_the_urdf_from_table_values():
         np.testing.assert_allclose(oracle.gravity_torque(ours, a), oracle.gravity_torque(urdf, a), rtol=0, atol=1e-12)
 
 
-
 def test_oracle_agrees_with_the_package_model_of_the_realistic_set():
     """Two routes to the plant's Pinocchio model agree: the oracle's (FMU start values put into the
     shipped URDF's model) and the package's (robot.load_arm: a URDF written from the set)."""
@@ -113,6 +112,7 @@ def test_oracle_agrees_with_the_package_model_of_the_realistic_set():
                                    atol=1e-14)
         np.testing.assert_allclose(oracle.gravity_torque(ours, a), robot.gravity_torque(theirs, data, a),
                                    rtol=1e-12, atol=1e-12)
+
 
 # ----------------------------------------------------------------------------- statics and modes
 
@@ -156,6 +156,7 @@ def test_gravity_compensation_settles_the_links_at_the_command(path, unzipdir, d
     assert np.abs(qd).max() < 1e-9
     assert np.abs(theta - q).max() > 1e-3  # deflected springs
     np.testing.assert_allclose(q, q_ref, rtol=0, atol=1e-9)
+
 
 class MEPoint:
     """The FMU's Model Exchange derivatives as a function of its continuous states (FMPy, raw)."""
@@ -246,7 +247,6 @@ def test_locked_motor_modes_match_pinocchio(path, unzipdir, defaults, case):
         key = lambda z: (round(z.imag, 3), z.real)  # noqa: E731
         np.testing.assert_allclose(sorted(eig, key=key), sorted(expected, key=key), rtol=1e-6,
                                    atol=1e-6 * np.abs(expected).max())
-
 
 
 # ----------------------------------------------------------------------------- the rigid limit
@@ -478,6 +478,18 @@ def test_same_seed_same_run_other_seed_other_noise(path, unzipdir):
         assert abs(r) < 5 / math.sqrt(a[key].size), r  # independent draws
 
 
+def test_true_signals_do_not_see_the_sensor_noise(path, unzipdir, defaults):
+    """The noise is on the FRI measurements only: with it on (two seeds) or off, the true link and motor
+    states and the joint torque of a step response are the same bit for bit, the measured ones are not."""
+    true, measured = Q + QD + THETA + THETAD + TAU_J, Q_MSR + TAU_MSR
+    command = _step_command(0, 2, defaults["q_ref[2]"] + 0.02)
+    runs = [run(path, unzipdir, {"noise_on": on, "seed": seed}, 200, true + measured, command)
+            for on, seed in ((False, 1), (True, 1), (True, 2))]
+    n = len(true)
+    assert np.ptp(runs[0][:, 1]) > 0.01  # joint 2 moved
+    for other in runs[1:]:
+        assert np.array_equal(other[:, :n], runs[0][:, :n])
+        assert np.mean(other[:, n:] != runs[0][:, n:]) > 0.9
 
 def test_fmu_state_restores_the_noise_generator(path, unzipdir):
     """Rewinding to a saved (or serialised and restored) state reproduces the next steps bit for bit,
