@@ -41,7 +41,8 @@ def test_json_layout(written):
     for v in on_disk["variants"]:
         assert isinstance(v["stable"], bool)
         assert all(len(p) == 2 for p in v["poles"])
-        for key in ("gain_margin_db", "phase_margin_deg", "delay_margin_s"):
+        for key in ("gain_margin_db", "phase_margin_deg", "delay_margin_s", "simultaneous_gain_margin_db",
+                    "disk_gain_margin_db", "disk_phase_margin_deg", "meets_requirement"):
             assert key in v
         assert set(v["disturbance_gain_db"]) == {"0.25", "0.5", "0.75", "1.2"}
     assert on_disk["fuzzy"]["gamma_for_margins"] == pytest.approx(a.fuzzy.gamma_for_margins)
@@ -135,3 +136,15 @@ def test_zoom_limits_hold_the_points_near_one_and_nothing_far():
     (x0, x1), (y0, y1) = rs.zoom_limits(pts, radius=0.2)
     assert x0 < 0.95 and x1 > 1.0 and y0 < -0.03 and y1 > 0.01
     assert x0 > 0.9 and y1 < 0.05  # the far points are left out
+
+
+def test_gain_boundary_section_from_a_result():
+    from rcm_cosim.stability import crosscheck as cc
+
+    runs = [cc.GainRun(2.0, [1.0, 2.0, 3.0], [20.0, 30.0, 40.0], 0.9991, False, -0.3, 0.2, "x0.2", 9.0),
+            cc.GainRun(2.2, [1.1, 2.2, 3.3], [22.0, 33.0, 44.0], 1.0003, True, 0.3, 5.0, "x5", 9.5)]
+    gb = cc.GainBoundary("s", 0.001, [1.0, 2.0, 3.0], [10.0, 15.0, 20.0], 2.16, 6.69, 10.3, 2.098, [2.0, 2.2],
+                         -0.029, 0.05, True, "the criterion", runs, 20.0)
+    md = "\n".join(rs._md_gain_boundary({"gain_boundary": analysis.as_json(gb)}))
+    assert "between 2 (stable) and 2.2 (diverging)" in md and "-2.9 %" in md and "within the 5 %" in md
+    assert md.count("| 2") == 2 and "diverged (x5)" in md

@@ -96,3 +96,57 @@ def test_rcm_channel_limit_matches_the_cosimulation(setup):
     assert 1.0 < c < 3.0  # the packaged gains are inside the limit, and it is near enough to test
     assert _run(s, 0.8 * c * gains.k_rcm) < 0.1
     assert _run(s, 1.2 * c * gains.k_rcm) > 10.0
+
+
+@pytest.fixture(scope="module")
+def real(setup):
+    s, robot, _ = setup
+    srv = servo.from_scenario(s)
+    gains = DecoupledGains(**s.controller.decoupled)
+    return s, robot, srv, gains, baseline.channel_maps(robot, srv.joint.q0, s.rcm_point, gains)
+
+
+def test_channel_maps_rebuild_the_feedback_matrix(real):
+    # G = H diag(k) C5 + G_null: the five error channels carry the whole law at rest
+    s, robot, srv, gains, (H, C5, Gn) = real
+    for k_tip, k_rcm in ((20.0, 20.0), (7.0, 31.0)):
+        g = DecoupledGains(**{**s.controller.decoupled, "k_tip": k_tip, "k_rcm": k_rcm})
+        G = baseline.feedback_matrix(robot, srv.joint.q0, s.rcm_point, g)
+        np.testing.assert_allclose(H @ np.diag([k_tip] * 3 + [k_rcm] * 2) @ C5 + Gn, G, atol=1e-6 * np.abs(G).max())
+
+
+@pytest.mark.parametrize("delay", [False, True], ids=["no-delay", "delay"])
+def test_loop_transfer_closes_into_the_loop_matrix(real, delay):
+    from rcm_cosim.stability import margins as mg
+
+    s, robot, srv, gains, maps = real
+    L = baseline.loop_transfer(srv.joint, maps, gains.k_tip, gains.k_rcm, s.controller.dt, delay)
+    G = baseline.feedback_matrix(robot, srv.joint.q0, s.rcm_point, gains)
+    want = np.sort_complex(np.linalg.eigvals(baseline.loop_matrix(srv.joint, G, s.controller.dt, delay)))
+    np.testing.assert_allclose(np.sort_complex(mg.closed_loop_poles(L)), want, atol=1e-8)
+
+
+def test_decoupled_check_has_the_simultaneous_margin_of_both_gains(real):
+    s, robot, srv, gains, maps = real
+    c = baseline.check(srv.joint, maps, gains, s.controller.dt, bool(s.controller.delay))
+    both = baseline.critical_factor(srv.joint, robot, srv.joint.q0, s.rcm_point, gains, s.controller.dt,
+                                    bool(s.controller.delay), "both")
+    assert c.simultaneous.gain_increase == pytest.approx(both, rel=1e-3)  # two searches, the same limit
+    assert set(c.margins) == set(baseline.CHANNEL_LABELS)
+    # the RCM channels broken alone: about the 2.5 dB of k_rcm alone; the packaged gains miss the requirement
+    assert min(c.margins[k].gain_margin_db for k in ("rcm_1", "rcm_2")) == pytest.approx(
+        20 * math.log10(baseline.critical_factor(srv.joint, robot, srv.joint.q0, s.rcm_point, gains, s.controller.dt,
+                                                 bool(s.controller.delay), "rcm")), abs=0.3)
+    assert not c.passes
+
+
+@pytest.mark.slow
+def test_decoupled_tuning_meets_the_requirement_at_its_limit(real):
+    import dataclasses
+
+    s, robot, srv, gains, maps = real
+    tuned, check, limiting = baseline.tune(s, srv)
+    assert check.passes and set(limiting) == {"k_tip", "k_rcm"}
+    for name in ("k_tip", "k_rcm"):
+        up = dataclasses.replace(tuned, **{name: 1.3 * getattr(tuned, name)})
+        assert not baseline.check(srv.joint, maps, up, s.controller.dt, bool(s.controller.delay)).passes, name

@@ -200,3 +200,37 @@ def test_rigid_fmu_rest_point_is_q_ref_equal_q0(fmu):
     j = sv.linearise_fmu(fmu, Q0)
     assert j.state_names[:7] == tuple(f"q[{i}]" for i in range(1, 8)) and j.n_states == 14
     assert j.q_ref0 == pytest.approx(Q0, abs=1e-9) and j.x0[7:] == pytest.approx(np.zeros(7), abs=1e-9)
+
+
+def _second_order():
+    return ct.ss(ct.tf([400.0, 40.0], [1.0, 12.0, 400.0]))
+
+
+def test_delayed_zoh_without_delay_is_python_controls():
+    c = _second_order()
+    a, b = sv.delayed_zoh(c, 0.01, 0.0), ct.sample_system(c, 0.01, method="zoh")
+    w = np.geomspace(0.1, 300.0, 50)
+    np.testing.assert_allclose(a(np.exp(1j * w * 0.01)), b(np.exp(1j * w * 0.01)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("delay", [0.002, 0.01, 0.013], ids=["fraction", "one-sample", "one-and-a-bit"])
+def test_delayed_zoh_matches_a_fine_zoh_with_the_input_shifted(delay):
+    # oracle: ZOH at dt/100 (python-control), the input held over each dt and shifted by delay/(dt/100) steps
+    c, dt, sub = _second_order(), 0.01, 100
+    fine = ct.sample_system(c, dt / sub, method="zoh")
+    u = np.random.default_rng(1).normal(size=40)
+    shift = int(round(delay / (dt / sub)))
+    u_fine = np.concatenate([np.zeros(shift), np.repeat(u, sub)])[: 40 * sub]
+    y_fine = ct.forced_response(fine, U=u_fine).outputs[::sub]
+    y = ct.forced_response(sv.delayed_zoh(c, dt, delay), U=u).outputs
+    np.testing.assert_allclose(y, y_fine, atol=1e-9 * np.abs(y_fine).max())
+
+
+def test_latency_enters_the_discrete_arm(robot):
+    j = joint_model_from_table(Q0)
+    late = sv.JointModel(A=j.A, B=j.B, q0=Q0, source="table", latency_s=0.002)
+    a, b = sv.servo_model(j, robot).discrete_task(0.001), sv.servo_model(late, robot).discrete_task(0.001)
+    w = np.geomspace(1.0, 3000.0, 30)
+    z = np.exp(1j * w * 0.001)
+    # two whole samples of latency: the relabelled arm is z^-2 times the one without
+    np.testing.assert_allclose(b(z), a(z) * z ** -2, rtol=1e-7, atol=1e-12)  # responses: (out, in, freq)

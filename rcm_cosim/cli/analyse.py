@@ -61,7 +61,9 @@ def analyse_main(args) -> int:
         a = write_analysis(result, args.out)
     for v in a["variants"]:
         print(f"{v['name']:>20}: {'stable  ' if v['stable'] else 'UNSTABLE'}  GM {_fmt(v['gain_margin_db'])} dB  "
-              f"PM {_fmt(v['phase_margin_deg'])} deg")
+              f"PM {_fmt(v['phase_margin_deg'])} deg  all loops at once GM {_fmt(v['simultaneous_gain_margin_db'])} dB  "
+              f"worst of all {_fmt(v['worst_gain_margin_db'])} dB / {_fmt(v['worst_phase_margin_deg'])} deg"
+              f"{'' if v['meets_requirement'] else '  (misses 6 dB / 45 deg)'}")
         if not v["stable"] or not v["full_stable"]:
             print(" " * 22 + _why_unstable(v))
     c = a.get("crosscheck")

@@ -77,7 +77,8 @@ def _k_ratio(variants):
 
 def _failing_axis_sentence(v, lab, x, p, M):
     """One sentence on an arm variant's axis that misses 6 dB / 45 deg, or None if it meets them."""
-    ok = x.stable and (x.gain_margin_db or -1) >= 6 and (x.phase_margin_deg or -1) >= 45
+    ok = (x.stable and min(x.gain_margin_db or -1, x.disk_gain_margin_db or -1) >= 6
+          and min(x.phase_margin_deg or -1, x.disk_phase_margin_deg or -1) >= 45)
     if ok:
         return None
     up = x.unstable_poles
@@ -90,7 +91,21 @@ def _failing_axis_sentence(v, lab, x, p, M):
             f"gain crossover {_f(x.gain_crossover_hz)} Hz where the arm adds "
             f"{_f(x.arm_phase_at_crossover_deg, '{:.0f}')} deg; phase crossover "
             f"{_f(x.phase_crossover_hz)} Hz, GM {_f(x.gain_margin_db, '{:.2f}')} dB, "
-            f"PM {_f(x.phase_margin_deg, '{:.1f}')} deg{poles}{lim}.")
+            f"PM {_f(x.phase_margin_deg, '{:.1f}')} deg, disk GM {_f(x.disk_gain_margin_db, '{:.2f}')} dB, "
+            f"disk PM {_f(x.disk_phase_margin_deg, '{:.1f}')} deg{poles}{lim}.")
+
+
+def _simultaneous_sentence(v):
+    """One sentence on a variant's simultaneous margins against its loop-at-a-time ones."""
+    if v.simultaneous_gain_margin_db is None:
+        return None
+    return (f"{v.name}, all five loops at once: a uniform gain increase by {_f(v.simultaneous_gain_margin_db, '{:.2f}')} "
+            f"dB (factor {_f(v.simultaneous_critical_factor, '{:.3g}')}, critical pole at "
+            f"{_f(v.simultaneous_crossover_hz, '{:.1f}')} Hz) or a uniform phase lag of "
+            f"{_f(v.simultaneous_phase_margin_deg, '{:.1f}')} deg destabilises the loop, against "
+            f"{_f(v.gain_margin_db, '{:.2f}')} dB / {_f(v.phase_margin_deg, '{:.1f}')} deg one loop at a time; the worst "
+            f"of all margins, {_f(v.worst_gain_margin_db, '{:.2f}')} dB / {_f(v.worst_phase_margin_deg, '{:.1f}')} deg, "
+            f"{'meets' if v.meets_requirement else 'misses'} 6 dB / 45 deg.")
 
 
 def explain(analysis) -> list:
@@ -109,6 +124,9 @@ def explain(analysis) -> list:
             sentence = _failing_axis_sentence(v, lab, x, p, M)
             if sentence:
                 out.append(sentence)
+        sentence = _simultaneous_sentence(v)
+        if sentence:
+            out.append(sentence)
     out.append("Mechanism: seen from one axis with the other loops closed, the arm (IK + joint servo + FK, with the "
                "velocity command) passes slow commands exactly but its phase falls past -180 deg near its modes "
                "(see the Bode plot), so the loop's phase crossover sits there and the gain margin is 1/(k |P|) at that "
@@ -355,7 +373,12 @@ def _md_model(a):
 
 
 def _md_arm(a):
-    L = ["## Arm (joint servo) modes\n", "| mode | frequency (Hz) | damping |\n|---|---|---|"]
+    states = a["servo"].get("states") or []
+    motor = any(n.startswith("theta[") for n in states)
+    L = ["## Arm (joint servo) modes\n",
+         f"{len(states) or 14} states ({'link and motor side: elastic joints' if motor else 'link side: rigid joints'})"
+         f"; latency added to the sampled model: {1e3 * a['servo'].get('latency_s', 0.0):g} ms.\n",
+         "| mode | frequency (Hz) | damping |\n|---|---|---|"]
     for i, (f, z) in enumerate(a["servo"]["modes"], 1):
         L.append(f"| {i} | {f:.2f} | {z:.2f} |")
     L.append("")
@@ -417,7 +440,7 @@ def _md_axes(a):
 
 
 def _md_explanation(a):
-    return ["## Why the nominal weights fail\n"] + [f"- {line}" for line in a["explanation"]] + [""]
+    return ["## Why the weights fail (or pass)\n"] + [f"- {line}" for line in a["explanation"]] + [""]
 
 
 def _md_disturbance(a):

@@ -186,12 +186,15 @@ class VariantResult:
 @dataclass(frozen=True)
 class ArmSummary:
     """The arm model: where it comes from, its linearisation point (rad), its modes (Hz, -) and the
-    -3 dB bandwidths (Hz) per axis label, with and without the velocity command."""
+    -3 dB bandwidths (Hz) per axis label, with and without the velocity command; its states (link side,
+    and motor side for an elastic-joint arm) and the latency the discrete model adds (s)."""
 
     source: str
     q0_rad: list
     modes: list
     bandwidth_hz: dict
+    states: list = field(default_factory=list)
+    latency_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -735,7 +738,8 @@ def _tuning_at(scenario, dt, servo, given, req):
 
 def _arm_summary(servo, plane):
     return ArmSummary(source=servo.joint.source, q0_rad=servo.joint.q0.tolist(),
-                      modes=[list(m) for m in servo.joint.modes()],
+                      modes=[list(m) for m in servo.joint.modes()], states=list(servo.joint.state_names),
+                      latency_s=float(servo.joint.latency_s),
                       bandwidth_hz={models.AXIS_LABELS[plane][a]: [servo.bandwidth_hz(plane, a, True),
                                                                   servo.bandwidth_hz(plane, a, False)]
                                     for a in range(3)})

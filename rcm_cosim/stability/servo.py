@@ -55,6 +55,7 @@ from pathlib import Path
 
 import control as ct
 import numpy as np
+from scipy.linalg import expm
 
 from rcm_cosim.app import closedloop
 from rcm_cosim.cosim.errors import CosimError
@@ -103,6 +104,10 @@ class JointModel:
         The point of rest, every state (SI units); None if not recorded.
     q_ref0 : numpy.ndarray or None
         The position command that holds it (rad).
+    latency_s : float
+        Pure delay of the loop through the arm (s): the FRI's command plus measurement latency
+        (``(command_latency + measurement_latency) fri_period`` of the FMU), which its derivatives do
+        not contain; :meth:`ServoModel.discrete` puts it in. 0 for the rigid LWR4plus.
     """
 
     A: np.ndarray
@@ -112,6 +117,7 @@ class JointModel:
     state_names: tuple = tuple(_names("q") + _names("qd"))
     x0: np.ndarray | None = None
     q_ref0: np.ndarray | None = None
+    latency_s: float = 0.0
 
     @property
     def n_states(self):
@@ -318,7 +324,7 @@ def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6):
         info = describe(fmu_path)
         _check_inputs(info, fmu_path)
         states, positions = arm_state_order(info.states, name)
-        params = _linearisation_parameters(info, parameters, fmu_path)
+        params, latency = _linearisation_parameters(info, parameters, fmu_path)
         with MEModel(fmu_path, "linearise") as model:
             model.initialize(params, t0=0.0)
             f = _servo_derivatives(model, positions, fmu_path)
@@ -329,20 +335,41 @@ def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6):
             A, B = _central_differences(f, x0, u0, eps)
     except CosimError as exc:
         raise ValueError(f"{fmu_path}: {exc}") from exc
+    if not np.abs(B[:, :NJ]).max() > 0:
+        raise ValueError(f"{name}: the state derivatives do not respond to q_ref (a command that reaches the "
+                         "dynamics only at events cannot be linearised from the derivatives)")
     return JointModel(A=A, B=B, q0=q0.copy(), source=f"FMU Model Exchange linearisation: {name}",
-                      state_names=tuple(states), x0=x0, q_ref0=u0[:NJ].copy())
+                      state_names=tuple(states), x0=x0, q_ref0=u0[:NJ].copy(), latency_s=latency)
+
+
+LATENCIES = ("command_latency", "measurement_latency")
+"""The arm FMU's FRI latencies (Integer, FRI samples of ``fri_period`` s)."""
 
 
 def _linearisation_parameters(info, parameters, fmu_path):
-    """The caller's parameters, checked against the FMU, with the sensor noise off if it has any."""
+    """The caller's parameters, checked against the FMU, for the linearisation; and the loop's latency (s).
+
+    Sensor noise is switched off (``noise_on``) and the FRI latencies set to 0, so that the derivatives
+    are those of the noise-free dynamics with the command applied at once; the latency the caller's
+    values (or the FMU's start values) give is returned, for the discrete model to add.
+    """
     params = dict(parameters or {})
     for key in params:
         v = info.variables.get(key)
         if v is None or v.causality != "parameter":
             raise ValueError(f"{fmu_path}: {key!r} is not a parameter of the {Path(fmu_path).stem} FMU")
+
+    def value(key, default):
+        if key in params:
+            return float(params[key])
+        v = info.variables.get(key)
+        return float(v.start) if v is not None and v.start is not None else default
+
+    latency = value("fri_period", 0.001) * sum(value(key, 0.0) for key in LATENCIES if key in info.variables)
     if "noise_on" in info.variables:
         params["noise_on"] = False
-    return params
+    params.update({key: 0 for key in LATENCIES if key in info.variables})
+    return params, latency
 
 
 def task_jacobian(robot, q0):
@@ -441,7 +468,7 @@ class ServoModel:
             Discrete, ``dt = T``; inputs ``xa[i]``, ``v[i]``; outputs ``x_m[i]``. Its DC
             gain from ``xa`` is the identity (the servo has no steady-state error).
         """
-        return _relabelled_zoh(self.plane(plane, axes), dt, f"servo_{plane}")
+        return _relabelled_zoh(self.plane(plane, axes), dt, f"servo_{plane}", self.joint.latency_s)
 
     def discrete_task(self, dt):
         """ZOH model of all five task axes ``X5`` at ``T``, relabelled like :meth:`discrete`.
@@ -455,7 +482,7 @@ class ServoModel:
         c = self.task()
         c = ct.ss(c.A, c.B, c.C, c.D, inputs=[f"xa[{j}]" for j in range(5)] + [f"v[{j}]" for j in range(5)],
                   outputs=[f"x_m[{j}]" for j in range(5)])
-        return _relabelled_zoh(c, dt, "servo_task")
+        return _relabelled_zoh(c, dt, "servo_task", self.joint.latency_s)
 
     def bandwidth_hz(self, plane, axis, feedforward=True):
         """-3 dB bandwidth (Hz) of one axis' command-to-measurement response.
@@ -485,11 +512,69 @@ class ServoModel:
         return float(w[below[0]] / (2 * math.pi)) if below.size else math.inf
 
 
-def _relabelled_zoh(c, dt, name):
-    """ZOH discretisation of a continuous ``[xa; v] -> x_m`` model with ``r(k) = xa(k+1)``."""
+def delayed_zoh(c, dt, delay=0.0):
+    """ZOH discretisation of a continuous state-space model whose input arrives ``delay`` s late.
+
+    With ``delay = m dt + f`` (``0 <= f < dt``) the held input ``u_k`` acts on ``[t_k + delay,
+    t_{k+1} + delay)``: ``x(k+1) = Phi x(k) + G0 u(k-m) + G1 u(k-m-1)``, ``Phi = e^{A dt}``,
+    ``G0 = int_0^{dt-f} e^{As} ds B``, ``G1 = e^{A (dt-f)} int_0^f e^{As} ds B`` (the modified z-transform);
+    the past inputs are extra states. ``delay = 0`` is python-control's ZOH.
+
+    Parameters
+    ----------
+    c : control.StateSpace
+        Continuous, without direct feedthrough.
+    dt : float
+        Sample time (s).
+    delay : float
+        Input delay (s), >= 0.
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete, same inputs and outputs.
+    """
+    if not (math.isfinite(delay) and delay >= 0):
+        raise ValueError(f"delay must be >= 0 s, got {delay!r}")
+    if delay == 0:
+        return ct.sample_system(c, dt, method="zoh")
+    A, B, C = (np.asarray(x, dtype=float) for x in (c.A, c.B, c.C))
+    n, p = B.shape
+    m = int(math.floor(delay / dt + 1e-9))
+    f = max(delay - m * dt, 0.0)
+    f = 0.0 if f < 1e-12 * dt else f
+
+    def phi_gamma(h):
+        E = expm(np.block([[A, B], [np.zeros((p, n + p))]]) * h)
+        return E[:n, :n], E[:n, n:]
+
+    Phi, _ = phi_gamma(dt)
+    P1, G0 = phi_gamma(dt - f)
+    G1 = P1 @ phi_gamma(f)[1] if f > 0 else np.zeros((n, p))
+    nb = m + (1 if f > 0 else 0)  # past inputs kept: u(k-1) ... u(k-nb)
+    N = n + nb * p
+    Ad, Bd = np.zeros((N, N)), np.zeros((N, p))
+    Ad[:n, :n] = Phi
+    blk = lambda j: slice(n + (j - 1) * p, n + j * p)  # noqa: E731 - the block of u(k-j)
+    if m == 0:
+        Bd[:n] = G0
+    else:
+        Ad[:n, blk(m)] = G0
+    if f > 0:
+        Ad[:n, blk(m + 1)] = G1
+    Bd[blk(1)] = np.eye(p)
+    for j in range(2, nb + 1):
+        Ad[blk(j), blk(j - 1)] = np.eye(p)
+    Cd = np.hstack([C, np.zeros((C.shape[0], nb * p))])
+    return ct.ss(Ad, Bd, Cd, np.zeros((C.shape[0], p)), dt, inputs=c.input_labels, outputs=c.output_labels)
+
+
+def _relabelled_zoh(c, dt, name, delay=0.0):
+    """ZOH discretisation of a continuous ``[xa; v] -> x_m`` model with ``r(k) = xa(k+1)`` (and the
+    arm's latency ``delay``, s): ``z G_r(z)`` realised as ``(A, A B_r, C, C B_r)``."""
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"sample time must be > 0 s, got {dt!r}")
-    d = ct.sample_system(c, dt, method="zoh")
+    d = delayed_zoh(c, dt, delay)
     n = c.noutputs
     Ad, Bd, Cd = np.asarray(d.A), np.asarray(d.B), np.asarray(d.C)
     Bp, Bv = Bd[:, :n], Bd[:, n:]

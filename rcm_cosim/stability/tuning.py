@@ -42,7 +42,8 @@ from rcm_cosim.stability import margins as mg
 from rcm_cosim.stability import models
 from rcm_cosim.stability.margins import Requirement
 
-__all__ = ["Requirement", "Check", "Tuning", "axis_loop", "check", "simultaneous", "tune", "tune_gamma"]
+__all__ = ["Requirement", "Check", "Tuning", "axis_loop", "check", "coordinate_ascent", "round_down", "simultaneous",
+           "tune", "tune_gamma", "verdict"]
 
 PLANES = models.PLANES
 
@@ -105,8 +106,9 @@ class Check:
     simultaneous: mg.SimultaneousMargins | None = None
 
 
-def _verdict(params, margins, sim, requirement, coupled):
-    """The Check of per-loop margins and simultaneous margins against ``requirement``."""
+def verdict(params, margins, sim, requirement, coupled=True):
+    """The :class:`Check` of per-loop margins (dict of Margins) and simultaneous margins (or None) against
+    ``requirement``; ``params`` are what was checked (MPC weights, or the decoupled law's gains)."""
     slack = {key: m.slack(requirement) for key, m in margins.items()}
     if sim is not None:
         slack[SIMULTANEOUS] = sim.slack(requirement)
@@ -199,7 +201,7 @@ def check(params, servo=None, delay=True, requirement=Requirement(), planes=PLAN
         res = {(plane, a): mg.loop_margins(axis_loop(params, plane, a, servo, delay, coupled), omega=omega, full=full)
                for plane, a in keys}
     sim = simultaneous(params, servo, delay, pivot) if with_simultaneous else None
-    return _verdict(params, res, sim, requirement, coupled)
+    return verdict(params, res, sim, requirement, coupled)
 
 
 @dataclass(frozen=True)
@@ -234,7 +236,7 @@ class Tuning:
     history: list = field(default_factory=list)
 
 
-def _round_down(x, digits=2):
+def round_down(x, digits=2):
     """``x`` rounded down to ``digits`` significant digits, as a clean decimal float."""
     e = math.floor(math.log10(x)) - digits + 1
     m = math.floor(x / 10 ** e * (1 + 1e-12))
@@ -276,7 +278,7 @@ def _isolated(dt, servo, delay, requirement, r, p, M, q_min, q_max, planes, omeg
                 lo = mid
             else:
                 hi, bad_check = mid, c
-        qi = _round_down(math.exp(lo))
+        qi = round_down(math.exp(lo))
         if not passes(i, qi).passes:  # cannot happen if the region is an interval
             raise ValueError(f"tuning q[{i}]: rounded value {qi:g} fails")
         q[i], limiting[i] = qi, bad_check.worst
@@ -351,8 +353,8 @@ def _coupled_refinement(isolated, servo, delay, requirement, planes, omega, pivo
         history.append((None, tuple(qq), c.passes))
         return c
 
-    q = _coupled_ascent(ok, _coupled_start(ok, list(isolated.q), isolated), q_max, sweeps, limiting)
-    return [_round_down(x) for x in q]
+    q = coordinate_ascent(ok, _coupled_start(ok, list(isolated.q), isolated), q_max, sweeps, limiting)
+    return [round_down(x) for x in q]
 
 
 def _coupled_start(ok, q, isolated):
@@ -366,15 +368,16 @@ def _coupled_start(ok, q, isolated):
     raise ValueError(f"tuning: no uniform scaling of q = {fmt(isolated.q)} passes the coupled check")
 
 
-def _coupled_ascent(ok, q, q_max, sweeps, limiting):
-    """Coordinate ascent of the weights ``q`` under the coupled check ``ok`` (module docstring).
+def coordinate_ascent(ok, q, q_max, sweeps, limiting):
+    """Coordinate ascent of the parameters ``q`` under the check ``ok`` (module docstring).
 
     Each ``q[i]`` in turn is raised by 25 % steps to the first failure, then bisected 8 times in
     ``log q``; ``limiting[i]`` is set to the loop that stopped it (None: the search range ended).
+    ``ok(candidate)`` returns a :class:`Check`. Used for the MPC's weights and the decoupled law's gains.
     """
     q = list(q)
     for _ in range(sweeps):
-        for i in range(3):
+        for i in range(len(q)):
             lo, hi, bad = q[i], None, None
             while hi is None and lo < q_max:
                 cand = list(q)
