@@ -27,7 +27,7 @@ def test_files_written_and_listed(written):
     _, d, out = written
     assert d["files"][:2] == ["analysis.json", "analysis.md"]
     assert {f for f in d["files"] if f.endswith(".png")} == {"bode_xy.png", "nyquist_xy.png", "pzmap_xy.png",
-                                                             "sensitivity_xy.png"}
+                                                             "sensitivity_xy.png", "loci_xy.png"}
     for f in d["files"]:
         assert (out / f).stat().st_size > 1000
 
@@ -77,8 +77,8 @@ def w(written):
     return mg.frequency_grid(a.dt_s, n=800, omega_min=2 * math.pi * 0.01)[:-1]
 
 
-@pytest.mark.parametrize("draw", [rs.bode_figure, rs.nyquist_figure, rs.pzmap_figure, rs.sensitivity_figure],
-                         ids=["bode", "nyquist", "pzmap", "sensitivity"])
+@pytest.mark.parametrize("draw", [rs.bode_figure, rs.nyquist_figure, rs.pzmap_figure, rs.sensitivity_figure,
+                                  rs.loci_figure], ids=["bode", "nyquist", "pzmap", "sensitivity", "loci"])
 def test_figures_have_legends_outside_the_data_and_labelled_axes(written, w, draw):
     fig = draw(written[0], w)
     assert_legends_outside(fig)
@@ -148,3 +148,12 @@ def test_gain_boundary_section_from_a_result():
     md = "\n".join(rs._md_gain_boundary({"gain_boundary": analysis.as_json(gb)}))
     assert "between 2 (stable) and 2.2 (diverging)" in md and "-2.9 %" in md and "within the 5 %" in md
     assert md.count("| 2") == 2 and "diverged (x5)" in md
+
+
+def test_loci_figure_marks_each_arm_variants_critical_point(written, w):
+    a, _, _ = written
+    fig = rs.loci_figure(a, w)
+    marks = sorted(float(ln.get_xdata()[0]) for ln in fig.axes[0].get_lines() if ln.get_marker() == "x")
+    want = sorted(-1.0 / v.simultaneous_critical_factor for v in a.variants if v.arm == "fmu")
+    assert marks == pytest.approx(want)
+    rs.plt.close(fig)

@@ -5,7 +5,8 @@
 analysis as JSON plus the plain-sentence ``explanation`` and the list of ``files``);
 :func:`markdown` renders that dict, so an ``analysis.json`` read back renders the same page;
 :func:`bode_figure`, :func:`nyquist_figure`, :func:`pzmap_figure` and :func:`sensitivity_figure`
-draw the position axis' loops of the variants at the scenario's sample time.
+draw the position axis' loops of the variants at the scenario's sample time, :func:`loci_figure` the
+characteristic loci of their coupled 5-axis loops (:func:`characteristic_loci_plot`).
 """
 
 from __future__ import annotations
@@ -141,12 +142,12 @@ def explain(analysis) -> list:
 # ---------------------------------------------------------------------------------------------- figures
 
 def figures(analysis, out_dir) -> list:
-    """Draw and save the four figures of the position axis; returns their paths."""
+    """Draw and save the four figures of the position axis and the loci figure; returns their paths."""
     out = Path(out_dir)
     w = mg.frequency_grid(analysis.dt_s, n=800, omega_min=2 * math.pi * 0.01)[:-1]
     files = []
     for name, draw in (("bode", bode_figure), ("nyquist", nyquist_figure), ("pzmap", pzmap_figure),
-                       ("sensitivity", sensitivity_figure)):
+                       ("sensitivity", sensitivity_figure), ("loci", loci_figure)):
         fig = draw(analysis, w)
         path = out / f"{name}_{analysis.plane}.png"
         fig.savefig(path, dpi=120)
@@ -204,6 +205,44 @@ def nyquist_figure(analysis, w):
     legend_outside(ax)
     ax.set_title(f"Nyquist of L near -1, plane {analysis.plane}, axis {_label(analysis)}\n"
                  "(solid: positive frequencies; dashed: negative; dashed circle: |L| = 1)", fontsize=10)
+    return fig
+
+
+def characteristic_loci_plot(L, omega, ax, label=None, color=None):
+    """Draw the characteristic loci of a square loop (:func:`rcm_cosim.stability.margins.characteristic_loci_response`)
+    on ``ax``, positive frequencies (rad/s) ``omega``; returns the lines (the first one labelled)."""
+    _, loci = mg.characteristic_loci_response(L, omega)
+    lines = []
+    for i, branch in enumerate(loci):
+        line, = ax.plot(branch.real, branch.imag, color=color, lw=1.0, label=label if i == 0 else "_nolegend_")
+        lines.append(line)
+    return lines
+
+
+def loci_figure(analysis, w):
+    """Characteristic loci of the coupled 5-axis loop of every arm variant near -1 (frequencies ``w``,
+    rad/s), with each variant's simultaneous critical point ``-1/c*``; returns the figure."""
+    fig, ax = plt.subplots(figsize=(9, 6), layout="constrained")
+    by_name = {v.name: v for v in analysis.variants}
+    arm = [name for name, lp in analysis.loops.items() if "full" in lp and by_name[name].arm != "ideal"]
+    for i, name in enumerate(arm):
+        characteristic_loci_plot(analysis.loops[name]["full"].loop, w, ax, label=name, color=f"C{i}")
+        c = by_name[name].simultaneous_critical_factor
+        if c is not None and math.isfinite(c):
+            ax.plot([-1.0 / c], [0.0], "x", ms=10, mew=2, color=f"C{i}")
+    t = np.linspace(0, 2 * math.pi, 361)
+    ax.plot(np.cos(t), np.sin(t), "k--", lw=0.7)
+    ax.plot([-1.0], [0.0], "k+", ms=12)
+    ax.set_xlim(-2.0, 1.0)
+    ax.set_ylim(-1.5, 1.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Re lambda")
+    ax.set_ylabel("Im lambda")
+    ax.grid(True, alpha=0.3)
+    legend_outside(ax)
+    ax.set_title("Characteristic loci (eigenvalues of L) of all five task-axis loops near -1\n"
+                 "(x: -1/c*, where a uniform gain factor c* on every loop destabilises; dashed: |lambda| = 1)",
+                 fontsize=10)
     return fig
 
 

@@ -487,7 +487,8 @@ def variant_analysis(name, params, delay, servo, plane, freqs_hz, omega=None, re
     -------
     info : VariantResult
     loops : dict
-        Axis index -> Loop.
+        Axis index -> Loop, and ``"full"`` -> the coupled 5-axis loop
+        (:class:`rcm_cosim.stability.models.FullLoop`).
     """
     gains = mpc.gains(params)
     axes, loops = {}, {}
@@ -508,6 +509,7 @@ def variant_analysis(name, params, delay, servo, plane, freqs_hz, omega=None, re
         delay_margin_s=_worst(v.delay_margin_s for v in vals),
         **_worst_of_margins(vals, mg.simultaneous_margins(full.loop), requirement),
         disturbance_gain_db=pos.disturbance_gain_db, axes=axes)
+    loops["full"] = full
     return info, loops
 
 
