@@ -147,6 +147,11 @@ def test_decoupled_tuning_meets_the_requirement_at_its_limit(real):
     s, robot, srv, gains, maps = real
     tuned, check, limiting = baseline.tune(s, srv)
     assert check.passes and set(limiting) == {"k_tip", "k_rcm"}
-    for name in ("k_tip", "k_rcm"):
-        up = dataclasses.replace(tuned, **{name: 1.3 * getattr(tuned, name)})
-        assert not baseline.check(srv.joint, maps, up, s.controller.dt, bool(s.controller.delay)).passes, name
+    def passes(**scale):
+        g = dataclasses.replace(tuned, **{k: f * getattr(tuned, k) for k, f in scale.items()})
+        return baseline.check(srv.joint, maps, g, s.controller.dt, bool(s.controller.delay)).passes
+
+    # at the limit: both gains 25 % up fail, and so does one of them alone (the coordinate ascent ends at a
+    # failure for each gain, but rounding the other down afterwards can leave room)
+    assert not passes(k_tip=1.25, k_rcm=1.25)
+    assert not (passes(k_tip=1.3) and passes(k_rcm=1.3))

@@ -115,7 +115,9 @@ def explain(analysis) -> list:
     p, M = a.horizons
     out = []
     first = ", ".join(f"{f:.1f}" for f, _ in a.servo.modes[:4])
-    out.append(f"The arm's lowest modes are at {first} Hz (joint servo on the link inertia). Without the arm the "
+    elastic = any(n.startswith("theta[") for n in a.servo.states)
+    out.append(f"The arm's lowest modes are at {first} Hz (joint servo on the link inertia"
+               f"{'; with the elastic joints and the motor side' if elastic else ''}). Without the arm the "
                "loop is k T/(z-1), times z^-1 with the delay: phase -90 deg minus the sampling lag, GM = 2/(kT) at "
                "z = -1 without the delay; every ideal-arm variant is stable with a large margin.")
     for v in a.variants:
@@ -404,7 +406,8 @@ def _md_model(a):
         f"Arm model: {a['servo']['source']} at q0 = {np.round(a['servo']['q0_rad'], 4).tolist()} rad.\n",
         "Model: per axis, MPC static gain `k` (from `MPCGains.K_x`), optional one-sample delay, virtual "
         "tool `T/(z-1)`, the paper's disturbance on the applied command, the arm (IK + joint servo + FK) "
-        "linearised from the LWR4plus FMU's Model Exchange derivatives and sampled by ZOH. The arm couples "
+        "linearised from the arm FMU's Model Exchange derivatives and sampled by ZOH (with its FRI latency). "
+        "The arm couples "
         "the five task axes (x, y, z, theta_xy, theta_xz); each axis loop is analysed with the other four "
         "closed (loop transfer broken at that axis' controller output), which is where the co-simulation "
         "puts the stability limit (boundary check below). 'Isolated' is the same axis with the other "

@@ -5,7 +5,7 @@ Variants (at the scenario's sample time and at the other of 1 ms / 10 ms):
 * ``nominal``      the high-Q/low-R weights :data:`NOMINAL_Q`, :data:`NOMINAL_R` (those of the
   packaged scenarios before this analysis), no delay, ideal arm;
 * ``delay``        the same with the one-sample computation delay;
-* ``delay+servo``  the same with the arm linearised from the LWR4plus FMU;
+* ``delay+servo``  the same with the arm linearised from the arm FMU (LWR4plus, or LWR4plusElastic);
 * ``tuned``        weights from :func:`rcm_cosim.stability.tuning.tune` (delay and arm included);
 * ``default``      the scenario's own weights and delay flag, with the arm (scenario's ``dt`` only).
 
@@ -895,7 +895,7 @@ def analyse(scenario, plane="xy", servo=None, crosscheck=True, fuzzy=True, fuzzy
     scenario : rcm_cosim.scenario.Scenario
     plane : {"xy", "xz"}
     servo : rcm_cosim.stability.servo.ServoModel or None
-        Default: linearised from the LWR4plus FMU at the scenario's start.
+        Default: linearised from the arm FMU of its plant profile at the scenario's start.
     crosscheck, fuzzy, fuzzy_sweep : bool
         Run the co-simulated cross-check (about 20 s at 1 ms); the fuzzy compensator's bounds; its
         adapted sweep (about 10 s per point at 1 ms).

@@ -9,7 +9,7 @@ controllers at a known robustness, the baseline's loop is analysed the same way,
   joint-limit term, which also keeps the two self-motion directions from being pure integrators);
 - the block (rcm_cosim.blocks.decoupled): ``q_ref(k) = q_ref(k-1) + T qd_cmd(k)``, ``qd_ref = qd_cmd``,
   held over the sample, optionally one sample late;
-- the arm: the LWR4plus FMU's Model Exchange linearisation (rcm_cosim.stability.servo.JointModel), sampled
+- the arm: the arm FMU's Model Exchange linearisation (rcm_cosim.stability.servo.JointModel), sampled
   with a zero-order hold at ``T``.
 
 :func:`critical_factor` scales one channel's gain (``"tip"``, ``"rcm"`` or ``"both"``) until the closed
@@ -165,7 +165,7 @@ def gain_margins(scenario, servo=None) -> dict:
     scenario : rcm_cosim.scenario.Scenario
         Its ``[controller.decoupled]`` gains, sample time and delay, and its ``[controller.mpc]`` weights.
     servo : rcm_cosim.stability.servo.ServoModel or None
-        Default: linearised from the LWR4plus FMU at the scenario's start configuration.
+        Default: linearised from the arm FMU of its plant profile at the scenario's start configuration.
 
     Returns
     -------
