@@ -234,3 +234,20 @@ def test_latency_enters_the_discrete_arm(robot):
     z = np.exp(1j * w * 0.001)
     # two whole samples of latency: the relabelled arm is z^-2 times the one without
     np.testing.assert_allclose(b(z), a(z) * z ** -2, rtol=1e-7, atol=1e-12)  # responses: (out, in, freq)
+
+
+def test_elastic_arm_fmu_linearises_with_its_motor_side_and_latency():
+    """Runs once the elastic-joint arm FMU is built (issue 11): its states by name, its point of rest, the
+    sampled joint controller read at each tick, and the FRI latency put back."""
+    from rcm_cosim.plants import build
+
+    if "LWR4plusElastic" not in build.FMU_NAMES:
+        pytest.skip("the LWR4plusElastic FMU is not part of this build")
+    j = sv.linearise_fmu(build.ensure_fmus()["LWR4plusElastic"], Q0, {"noise_on": True})
+    assert j.n_states == 28 and j.state_names[14:21] == tuple(f"theta[{i}]" for i in range(1, 8))
+    # gravity compensation from the plant's own model: the link rests at the command (a rigid DC gain of 1)
+    np.testing.assert_allclose(j.q_ref0, Q0, atol=1e-9)
+    dc = -np.linalg.solve(j.A, j.B[:, :7])[:7]
+    np.testing.assert_allclose(dc, np.eye(7), atol=1e-6)
+    assert j.latency_s == pytest.approx(2 * 0.001 + 0.5 / 3000.0)  # defaults: 1 + 1 FRI samples, half a tick
+    assert max(f for f, _ in j.modes()) > 50.0  # the joints' elastic modes

@@ -191,7 +191,13 @@ def _check_inputs(info, fmu_path):
 
 def _servo_derivatives(model, positions, fmu_path):
     """``f(x, u)``: the FMU's state derivatives in model order (:func:`arm_state_order`) for states ``x``
-    and inputs ``u = [q_ref, qd_ref]`` (rad, rad/s), with no tip force (nor wall force)."""
+    and inputs ``u = [q_ref, qd_ref]`` (rad, rad/s), with no tip force (nor wall force).
+
+    An FMU whose controller is sampled (time events: LWR4plusElastic's joint controller ticks at
+    ``control_rate``, its torque held in between) is taken to its next tick at every call, so that the
+    held torque is the controller's answer to ``(x, u)``: the derivatives are those of the plant with
+    the sampled controller read as a continuous one (its hold is added as half a tick of latency by
+    :func:`linearise_fmu`)."""
     names = [f"{b}[{i}]" for b in ("q_ref", "qd_ref") for i in range(1, NJ + 1)]
     forces = [f"{b}[{i}]" for b in ("f_tip", "f_wall") for i in range(1, 4) if f"{b}[{i}]" in model.info.variables]
     if forces:
@@ -201,10 +207,14 @@ def _servo_derivatives(model, positions, fmu_path):
     x_fmu = np.zeros(len(positions))
 
     def f(x, u):
+        t = model.next_event if math.isfinite(model.next_event) else model.time
         w.values[:] = np.asarray(u)[pos]
-        w.write(0.0)
+        w.write(t)
         x_fmu[positions] = x  # model order -> FMU state order
-        out = model.derivatives(0.0, x_fmu)[positions]
+        if math.isfinite(model.next_event):  # a sampled controller: its tick at this state and command
+            model.derivatives(t, x_fmu)
+            model.event(t)
+        out = model.derivatives(t, x_fmu)[positions]
         if not np.isfinite(out).all():
             raise ValueError(f"{fmu_path}: the state derivatives are not finite at q = {x[:NJ].tolist()}")
         return out
@@ -328,6 +338,7 @@ def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6):
         with MEModel(fmu_path, "linearise") as model:
             model.initialize(params, t0=0.0)
             f = _servo_derivatives(model, positions, fmu_path)
+            sampled = math.isfinite(model.next_event)
             try:
                 x0, u0 = rest_point(f, q0, states, eps=eps)
             except ValueError as exc:
@@ -335,6 +346,8 @@ def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6):
             A, B = _central_differences(f, x0, u0, eps)
     except CosimError as exc:
         raise ValueError(f"{fmu_path}: {exc}") from exc
+    if sampled and "control_rate" in info.variables:  # the controller's zero-order hold, as half a tick of delay
+        latency += 0.5 / float(params.get("control_rate", info.variables["control_rate"].start))
     if not np.abs(B[:, :NJ]).max() > 0:
         raise ValueError(f"{name}: the state derivatives do not respond to q_ref (a command that reaches the "
                          "dynamics only at events cannot be linearised from the derivatives)")

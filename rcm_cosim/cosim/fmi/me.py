@@ -159,6 +159,11 @@ class MEModel(Instance):
 
     # -- events -----------------------------------------------------------------------------------
 
+    def event(self, t: float) -> None:
+        """An event at ``t`` (event mode, the event iteration, back to continuous-time mode): what a time
+        event does, for callers that drive the model point by point (e.g. a linearisation)."""
+        self._event(float(t))
+
     def _event(self, t: float, inside=None) -> None:
         """Event mode at ``t``: ``inside()`` (setting discrete inputs) if given, then the event iteration."""
         self._guard_progress(t)
