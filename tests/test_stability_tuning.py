@@ -117,13 +117,20 @@ def test_default_fuzzy_gain_keeps_the_margins(name, arm):
     assert np.all(np.asarray(fp.gamma) <= limit), f"{name}: gamma {fp.gamma} above {limit}"
 
 
-def test_simultaneous_gain_margin_of_the_packaged_weights(arm):
+def test_simultaneous_gain_margin_of_the_packaged_weights():
     """Issue 11: per loop 9.21 dB (x) and 7.80 dB (theta_xz), but a uniform increase on all loops at once
-    destabilises at 6.7 dB; the characteristic loci (an independent route) cross at the same factor."""
+    destabilises at 6.7 dB (the rigid arm, LWR4plus); the characteristic loci (an independent route) cross
+    at the same factor."""
+    from rcm_cosim.model import robot as rb
+    from rcm_cosim.plants.build import ensure_fmus
     from rcm_cosim.stability import margins as mg
+    from rcm_cosim.stability import servo
 
     s = sc.load("experiment-two-sine")
-    params = models.mpc_params(s)
+    q0 = servo.start_configuration(s)
+    arm = servo.servo_model(servo.linearise_fmu(ensure_fmus()["LWR4plus"], q0, {"tool_length": s.tool_length}),
+                            rb.load(s.tool_length))
+    params = models.mpc_params(s, q=(3000.0, 1700.0, 7600.0))  # the packaged 1 ms weights of issue 11
     c = tuning.check(params, arm, delay=True)
     per_loop = {key: m.gain_margin_db for key, m in c.margins.items()}
     assert per_loop[("xy", 0)] == pytest.approx(9.21, abs=0.01)

@@ -17,8 +17,12 @@ gives a second stability verdict.
 loops the figures are drawn from); it writes nothing. :func:`as_json` turns it into the JSON-ready
 dict that ``analysis.json`` holds (infinite or undefined numbers as ``null``): ``variants``
 (``name``, ``stable``, ``poles`` as ``[re, im]``, ``gain_margin_db``, ``phase_margin_deg``,
-``delay_margin_s``, ``disturbance_gain_db`` {Hz: dB}), ``crosscheck`` (``frequency_hz``,
-``predicted_db``, ``measured_db``) and more. The files (``analysis.json``, ``analysis.md``, figures)
+``delay_margin_s`` (worst loop at a time), ``disk_gain_margin_db``, ``disk_phase_margin_deg`` (worst
+per-loop disk margins; per loop in ``axes``), ``simultaneous_gain_margin_db``,
+``simultaneous_phase_margin_deg`` (all five loops at once), ``worst_gain_margin_db``,
+``worst_phase_margin_deg``, ``meets_requirement`` (6 dB / 45 deg on the worst of them all),
+``disturbance_gain_db`` {Hz: dB}), ``crosscheck`` (``frequency_hz``, ``predicted_db``, ``measured_db``),
+``gain_boundary`` (predicted against co-simulated critical factor of a uniform gain change) and more. The files (``analysis.json``, ``analysis.md``, figures)
 are written by :func:`rcm_cosim.reporting.stability.write_analysis`.
 """
 
