@@ -61,7 +61,8 @@ def run_study(out_dir, on_progress=None) -> list:
                      f"{c.get('axis')}: predicted {c.get('predicted_db', float('nan')):.3f} dB, measured "
                      f"{c.get('measured_db', float('nan')):.3f} dB")
     lines.append("")
-    lines.append("Tuned weights (GM >= 6 dB, PM >= 45 deg, delay and arm included): "
+    lines.append("Tuned weights (6 dB / 45 deg on the worst of the per-loop, disk and simultaneous margins, delay "
+                 "and arm included): "
                  + "; ".join(f"{dt * 1e3:g} ms: q = {list(t.params.q)}, r = {list(t.params.r)}"
                              for dt, t in tuned.items()))
     index = out / "stability.md"
