@@ -27,7 +27,7 @@ def test_files_written_and_listed(written):
     _, d, out = written
     assert d["files"][:2] == ["analysis.json", "analysis.md"]
     assert {f for f in d["files"] if f.endswith(".png")} == {"bode_xy.png", "nyquist_xy.png", "pzmap_xy.png",
-                                                             "sensitivity_xy.png"}
+                                                             "sensitivity_xy.png", "loci_xy.png"}
     for f in d["files"]:
         assert (out / f).stat().st_size > 1000
 
@@ -41,7 +41,8 @@ def test_json_layout(written):
     for v in on_disk["variants"]:
         assert isinstance(v["stable"], bool)
         assert all(len(p) == 2 for p in v["poles"])
-        for key in ("gain_margin_db", "phase_margin_deg", "delay_margin_s"):
+        for key in ("gain_margin_db", "phase_margin_deg", "delay_margin_s", "simultaneous_gain_margin_db",
+                    "disk_gain_margin_db", "disk_phase_margin_deg", "meets_requirement"):
             assert key in v
         assert set(v["disturbance_gain_db"]) == {"0.25", "0.5", "0.75", "1.2"}
     assert on_disk["fuzzy"]["gamma_for_margins"] == pytest.approx(a.fuzzy.gamma_for_margins)
@@ -76,8 +77,8 @@ def w(written):
     return mg.frequency_grid(a.dt_s, n=800, omega_min=2 * math.pi * 0.01)[:-1]
 
 
-@pytest.mark.parametrize("draw", [rs.bode_figure, rs.nyquist_figure, rs.pzmap_figure, rs.sensitivity_figure],
-                         ids=["bode", "nyquist", "pzmap", "sensitivity"])
+@pytest.mark.parametrize("draw", [rs.bode_figure, rs.nyquist_figure, rs.pzmap_figure, rs.sensitivity_figure,
+                                  rs.loci_figure], ids=["bode", "nyquist", "pzmap", "sensitivity", "loci"])
 def test_figures_have_legends_outside_the_data_and_labelled_axes(written, w, draw):
     fig = draw(written[0], w)
     assert_legends_outside(fig)
@@ -135,3 +136,24 @@ def test_zoom_limits_hold_the_points_near_one_and_nothing_far():
     (x0, x1), (y0, y1) = rs.zoom_limits(pts, radius=0.2)
     assert x0 < 0.95 and x1 > 1.0 and y0 < -0.03 and y1 > 0.01
     assert x0 > 0.9 and y1 < 0.05  # the far points are left out
+
+
+def test_gain_boundary_section_from_a_result():
+    from rcm_cosim.stability import crosscheck as cc
+
+    runs = [cc.GainRun(2.0, [1.0, 2.0, 3.0], [20.0, 30.0, 40.0], 0.9991, False, -0.3, 0.2, "x0.2", 9.0),
+            cc.GainRun(2.2, [1.1, 2.2, 3.3], [22.0, 33.0, 44.0], 1.0003, True, 0.3, 5.0, "x5", 9.5)]
+    gb = cc.GainBoundary("s", 0.001, [1.0, 2.0, 3.0], [10.0, 15.0, 20.0], 2.16, 6.69, 10.3, 2.098, [2.0, 2.2],
+                         -0.029, 0.05, True, "the criterion", runs, 20.0)
+    md = "\n".join(rs._md_gain_boundary({"gain_boundary": analysis.as_json(gb)}))
+    assert "between 2 (stable) and 2.2 (diverging)" in md and "-2.9 %" in md and "within the 5 %" in md
+    assert md.count("| 2") == 2 and "diverged (x5)" in md
+
+
+def test_loci_figure_marks_each_arm_variants_critical_point(written, w):
+    a, _, _ = written
+    fig = rs.loci_figure(a, w)
+    marks = sorted(float(ln.get_xdata()[0]) for ln in fig.axes[0].get_lines() if ln.get_marker() == "x")
+    want = sorted(-1.0 / v.simultaneous_critical_factor for v in a.variants if v.arm == "fmu")
+    assert marks == pytest.approx(want)
+    rs.plt.close(fig)

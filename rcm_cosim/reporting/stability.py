@@ -5,7 +5,8 @@
 analysis as JSON plus the plain-sentence ``explanation`` and the list of ``files``);
 :func:`markdown` renders that dict, so an ``analysis.json`` read back renders the same page;
 :func:`bode_figure`, :func:`nyquist_figure`, :func:`pzmap_figure` and :func:`sensitivity_figure`
-draw the position axis' loops of the variants at the scenario's sample time.
+draw the position axis' loops of the variants at the scenario's sample time, :func:`loci_figure` the
+characteristic loci of their coupled 5-axis loops (:func:`characteristic_loci_plot`).
 """
 
 from __future__ import annotations
@@ -77,7 +78,8 @@ def _k_ratio(variants):
 
 def _failing_axis_sentence(v, lab, x, p, M):
     """One sentence on an arm variant's axis that misses 6 dB / 45 deg, or None if it meets them."""
-    ok = x.stable and (x.gain_margin_db or -1) >= 6 and (x.phase_margin_deg or -1) >= 45
+    ok = (x.stable and min(x.gain_margin_db or -1, x.disk_gain_margin_db or -1) >= 6
+          and min(x.phase_margin_deg or -1, x.disk_phase_margin_deg or -1) >= 45)
     if ok:
         return None
     up = x.unstable_poles
@@ -90,7 +92,21 @@ def _failing_axis_sentence(v, lab, x, p, M):
             f"gain crossover {_f(x.gain_crossover_hz)} Hz where the arm adds "
             f"{_f(x.arm_phase_at_crossover_deg, '{:.0f}')} deg; phase crossover "
             f"{_f(x.phase_crossover_hz)} Hz, GM {_f(x.gain_margin_db, '{:.2f}')} dB, "
-            f"PM {_f(x.phase_margin_deg, '{:.1f}')} deg{poles}{lim}.")
+            f"PM {_f(x.phase_margin_deg, '{:.1f}')} deg, disk GM {_f(x.disk_gain_margin_db, '{:.2f}')} dB, "
+            f"disk PM {_f(x.disk_phase_margin_deg, '{:.1f}')} deg{poles}{lim}.")
+
+
+def _simultaneous_sentence(v):
+    """One sentence on a variant's simultaneous margins against its loop-at-a-time ones."""
+    if v.simultaneous_gain_margin_db is None:
+        return None
+    return (f"{v.name}, all five loops at once: a uniform gain increase by {_f(v.simultaneous_gain_margin_db, '{:.2f}')} "
+            f"dB (factor {_f(v.simultaneous_critical_factor, '{:.3g}')}, critical pole at "
+            f"{_f(v.simultaneous_crossover_hz, '{:.1f}')} Hz) or a uniform phase lag of "
+            f"{_f(v.simultaneous_phase_margin_deg, '{:.1f}')} deg destabilises the loop, against "
+            f"{_f(v.gain_margin_db, '{:.2f}')} dB / {_f(v.phase_margin_deg, '{:.1f}')} deg one loop at a time; the worst "
+            f"of all margins, {_f(v.worst_gain_margin_db, '{:.2f}')} dB / {_f(v.worst_phase_margin_deg, '{:.1f}')} deg, "
+            f"{'meets' if v.meets_requirement else 'misses'} 6 dB / 45 deg.")
 
 
 def explain(analysis) -> list:
@@ -99,7 +115,9 @@ def explain(analysis) -> list:
     p, M = a.horizons
     out = []
     first = ", ".join(f"{f:.1f}" for f, _ in a.servo.modes[:4])
-    out.append(f"The arm's lowest modes are at {first} Hz (joint servo on the link inertia). Without the arm the "
+    elastic = any(n.startswith("theta[") for n in a.servo.states)
+    out.append(f"The arm's lowest modes are at {first} Hz (joint servo on the link inertia"
+               f"{'; with the elastic joints and the motor side' if elastic else ''}). Without the arm the "
                "loop is k T/(z-1), times z^-1 with the delay: phase -90 deg minus the sampling lag, GM = 2/(kT) at "
                "z = -1 without the delay; every ideal-arm variant is stable with a large margin.")
     for v in a.variants:
@@ -109,6 +127,9 @@ def explain(analysis) -> list:
             sentence = _failing_axis_sentence(v, lab, x, p, M)
             if sentence:
                 out.append(sentence)
+        sentence = _simultaneous_sentence(v)
+        if sentence:
+            out.append(sentence)
     out.append("Mechanism: seen from one axis with the other loops closed, the arm (IK + joint servo + FK, with the "
                "velocity command) passes slow commands exactly but its phase falls past -180 deg near its modes "
                "(see the Bode plot), so the loop's phase crossover sits there and the gain margin is 1/(k |P|) at that "
@@ -123,12 +144,12 @@ def explain(analysis) -> list:
 # ---------------------------------------------------------------------------------------------- figures
 
 def figures(analysis, out_dir) -> list:
-    """Draw and save the four figures of the position axis; returns their paths."""
+    """Draw and save the four figures of the position axis and the loci figure; returns their paths."""
     out = Path(out_dir)
     w = mg.frequency_grid(analysis.dt_s, n=800, omega_min=2 * math.pi * 0.01)[:-1]
     files = []
     for name, draw in (("bode", bode_figure), ("nyquist", nyquist_figure), ("pzmap", pzmap_figure),
-                       ("sensitivity", sensitivity_figure)):
+                       ("sensitivity", sensitivity_figure), ("loci", loci_figure)):
         fig = draw(analysis, w)
         path = out / f"{name}_{analysis.plane}.png"
         fig.savefig(path, dpi=120)
@@ -186,6 +207,44 @@ def nyquist_figure(analysis, w):
     legend_outside(ax)
     ax.set_title(f"Nyquist of L near -1, plane {analysis.plane}, axis {_label(analysis)}\n"
                  "(solid: positive frequencies; dashed: negative; dashed circle: |L| = 1)", fontsize=10)
+    return fig
+
+
+def characteristic_loci_plot(L, omega, ax, label=None, color=None):
+    """Draw the characteristic loci of a square loop (:func:`rcm_cosim.stability.margins.characteristic_loci_response`)
+    on ``ax``, positive frequencies (rad/s) ``omega``; returns the lines (the first one labelled)."""
+    _, loci = mg.characteristic_loci_response(L, omega)
+    lines = []
+    for i, branch in enumerate(loci):
+        line, = ax.plot(branch.real, branch.imag, color=color, lw=1.0, label=label if i == 0 else "_nolegend_")
+        lines.append(line)
+    return lines
+
+
+def loci_figure(analysis, w):
+    """Characteristic loci of the coupled 5-axis loop of every arm variant near -1 (frequencies ``w``,
+    rad/s), with each variant's simultaneous critical point ``-1/c*``; returns the figure."""
+    fig, ax = plt.subplots(figsize=(9, 6), layout="constrained")
+    by_name = {v.name: v for v in analysis.variants}
+    arm = [name for name, lp in analysis.loops.items() if "full" in lp and by_name[name].arm != "ideal"]
+    for i, name in enumerate(arm):
+        characteristic_loci_plot(analysis.loops[name]["full"].loop, w, ax, label=name, color=f"C{i}")
+        c = by_name[name].simultaneous_critical_factor
+        if c is not None and math.isfinite(c):
+            ax.plot([-1.0 / c], [0.0], "x", ms=10, mew=2, color=f"C{i}")
+    t = np.linspace(0, 2 * math.pi, 361)
+    ax.plot(np.cos(t), np.sin(t), "k--", lw=0.7)
+    ax.plot([-1.0], [0.0], "k+", ms=12)
+    ax.set_xlim(-2.0, 1.0)
+    ax.set_ylim(-1.5, 1.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Re lambda")
+    ax.set_ylabel("Im lambda")
+    ax.grid(True, alpha=0.3)
+    legend_outside(ax)
+    ax.set_title("Characteristic loci (eigenvalues of L) of all five task-axis loops near -1\n"
+                 "(x: -1/c*, where a uniform gain factor c* on every loop destabilises; dashed: |lambda| = 1)",
+                 fontsize=10)
     return fig
 
 
@@ -347,7 +406,8 @@ def _md_model(a):
         f"Arm model: {a['servo']['source']} at q0 = {np.round(a['servo']['q0_rad'], 4).tolist()} rad.\n",
         "Model: per axis, MPC static gain `k` (from `MPCGains.K_x`), optional one-sample delay, virtual "
         "tool `T/(z-1)`, the paper's disturbance on the applied command, the arm (IK + joint servo + FK) "
-        "linearised from the LWR4plus FMU's Model Exchange derivatives and sampled by ZOH. The arm couples "
+        "linearised from the arm FMU's Model Exchange derivatives and sampled by ZOH (with its FRI latency). "
+        "The arm couples "
         "the five task axes (x, y, z, theta_xy, theta_xz); each axis loop is analysed with the other four "
         "closed (loop transfer broken at that axis' controller output), which is where the co-simulation "
         "puts the stability limit (boundary check below). 'Isolated' is the same axis with the other "
@@ -355,7 +415,12 @@ def _md_model(a):
 
 
 def _md_arm(a):
-    L = ["## Arm (joint servo) modes\n", "| mode | frequency (Hz) | damping |\n|---|---|---|"]
+    states = a["servo"].get("states") or []
+    motor = any(n.startswith("theta[") for n in states)
+    L = ["## Arm (joint servo) modes\n",
+         f"{len(states) or 14} states ({'link and motor side: elastic joints' if motor else 'link side: rigid joints'})"
+         f"; latency added to the sampled model: {1e3 * a['servo'].get('latency_s', 0.0):g} ms.\n",
+         "| mode | frequency (Hz) | damping |\n|---|---|---|"]
     for i, (f, z) in enumerate(a["servo"]["modes"], 1):
         L.append(f"| {i} | {f:.2f} | {z:.2f} |")
     L.append("")
@@ -417,7 +482,7 @@ def _md_axes(a):
 
 
 def _md_explanation(a):
-    return ["## Why the nominal weights fail\n"] + [f"- {line}" for line in a["explanation"]] + [""]
+    return ["## Why the weights fail (or pass)\n"] + [f"- {line}" for line in a["explanation"]] + [""]
 
 
 def _md_disturbance(a):

@@ -5,7 +5,7 @@ Variants (at the scenario's sample time and at the other of 1 ms / 10 ms):
 * ``nominal``      the high-Q/low-R weights :data:`NOMINAL_Q`, :data:`NOMINAL_R` (those of the
   packaged scenarios before this analysis), no delay, ideal arm;
 * ``delay``        the same with the one-sample computation delay;
-* ``delay+servo``  the same with the arm linearised from the LWR4plus FMU;
+* ``delay+servo``  the same with the arm linearised from the arm FMU (LWR4plus, or LWR4plusElastic);
 * ``tuned``        weights from :func:`rcm_cosim.stability.tuning.tune` (delay and arm included);
 * ``default``      the scenario's own weights and delay flag, with the arm (scenario's ``dt`` only).
 
@@ -17,8 +17,12 @@ gives a second stability verdict.
 loops the figures are drawn from); it writes nothing. :func:`as_json` turns it into the JSON-ready
 dict that ``analysis.json`` holds (infinite or undefined numbers as ``null``): ``variants``
 (``name``, ``stable``, ``poles`` as ``[re, im]``, ``gain_margin_db``, ``phase_margin_deg``,
-``delay_margin_s``, ``disturbance_gain_db`` {Hz: dB}), ``crosscheck`` (``frequency_hz``,
-``predicted_db``, ``measured_db``) and more. The files (``analysis.json``, ``analysis.md``, figures)
+``delay_margin_s`` (worst loop at a time), ``disk_gain_margin_db``, ``disk_phase_margin_deg`` (worst
+per-loop disk margins; per loop in ``axes``), ``simultaneous_gain_margin_db``,
+``simultaneous_phase_margin_deg`` (all five loops at once), ``worst_gain_margin_db``,
+``worst_phase_margin_deg``, ``meets_requirement`` (6 dB / 45 deg on the worst of them all),
+``disturbance_gain_db`` {Hz: dB}), ``crosscheck`` (``frequency_hz``, ``predicted_db``, ``measured_db``),
+``gain_boundary`` (predicted against co-simulated critical factor of a uniform gain change) and more. The files (``analysis.json``, ``analysis.md``, figures)
 are written by :func:`rcm_cosim.reporting.stability.write_analysis`.
 """
 
@@ -186,12 +190,15 @@ class VariantResult:
 @dataclass(frozen=True)
 class ArmSummary:
     """The arm model: where it comes from, its linearisation point (rad), its modes (Hz, -) and the
-    -3 dB bandwidths (Hz) per axis label, with and without the velocity command."""
+    -3 dB bandwidths (Hz) per axis label, with and without the velocity command; its states (link side,
+    and motor side for an elastic-joint arm) and the latency the discrete model adds (s)."""
 
     source: str
     q0_rad: list
     modes: list
     bandwidth_hz: dict
+    states: list = field(default_factory=list)
+    latency_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -484,7 +491,8 @@ def variant_analysis(name, params, delay, servo, plane, freqs_hz, omega=None, re
     -------
     info : VariantResult
     loops : dict
-        Axis index -> Loop.
+        Axis index -> Loop, and ``"full"`` -> the coupled 5-axis loop
+        (:class:`rcm_cosim.stability.models.FullLoop`).
     """
     gains = mpc.gains(params)
     axes, loops = {}, {}
@@ -505,6 +513,7 @@ def variant_analysis(name, params, delay, servo, plane, freqs_hz, omega=None, re
         delay_margin_s=_worst(v.delay_margin_s for v in vals),
         **_worst_of_margins(vals, mg.simultaneous_margins(full.loop), requirement),
         disturbance_gain_db=pos.disturbance_gain_db, axes=axes)
+    loops["full"] = full
     return info, loops
 
 
@@ -735,7 +744,8 @@ def _tuning_at(scenario, dt, servo, given, req):
 
 def _arm_summary(servo, plane):
     return ArmSummary(source=servo.joint.source, q0_rad=servo.joint.q0.tolist(),
-                      modes=[list(m) for m in servo.joint.modes()],
+                      modes=[list(m) for m in servo.joint.modes()], states=list(servo.joint.state_names),
+                      latency_s=float(servo.joint.latency_s),
                       bandwidth_hz={models.AXIS_LABELS[plane][a]: [servo.bandwidth_hz(plane, a, True),
                                                                   servo.bandwidth_hz(plane, a, False)]
                                     for a in range(3)})
@@ -889,7 +899,7 @@ def analyse(scenario, plane="xy", servo=None, crosscheck=True, fuzzy=True, fuzzy
     scenario : rcm_cosim.scenario.Scenario
     plane : {"xy", "xz"}
     servo : rcm_cosim.stability.servo.ServoModel or None
-        Default: linearised from the LWR4plus FMU at the scenario's start.
+        Default: linearised from the arm FMU of its plant profile at the scenario's start.
     crosscheck, fuzzy, fuzzy_sweep : bool
         Run the co-simulated cross-check (about 20 s at 1 ms); the fuzzy compensator's bounds; its
         adapted sweep (about 10 s per point at 1 ms).
