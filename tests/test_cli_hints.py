@@ -21,12 +21,13 @@ def test_the_packaged_weights_at_their_own_sample_time_get_no_hint(name):
 
 
 def test_the_1ms_weights_at_10ms_diverge_and_the_error_says_why(tmp_path, capsys):
-    s = sc.replace(sc.load("experiment-two-sine"), **{"controller.dt": 0.01})
+    s = sc.replace(sc.load("experiment-two-sine"), **{"controller.dt": 0.01, "plant.profile": "ideal"})
     hint = divergence_hint(s)
     assert "controller.dt = 0.01 s" in hint and "q = [3000, 1700, 7600]" in hint
     assert "outside the unit circle" in hint and "experiment-two-sine-10ms" in hint and "rcm-cosim analyse" in hint
     # the oracle: the co-simulation itself fails (the motion grows until the plane projection breaks)
-    assert main(["run", "experiment-two-sine", "--set", "controller.dt=0.01", "--stop-time", "3.5", "--quiet",
+    assert main(["run", "experiment-two-sine", "--set", "controller.dt=0.01", "--set", "plant.profile=ideal",
+                 "--stop-time", "3.5", "--quiet",
                  "--out", str(tmp_path / "div")]) == 2
     err = capsys.readouterr().err
     assert "failed at t = " in err and "hint: the controller loop is unstable at controller.dt = 0.01 s" in err

@@ -28,10 +28,11 @@ CASES = {  # kind -> scenario embedded
     "decoupled": "experiment-one-sine",
 }
 HOLD = {"trajectory.hold": 0.02}  # the path moves from 20 ms on: short runs see the loop work
+IDEAL = {"plant.profile": "ideal"}  # these agreements were established on the ideal arm: kept there
 
 
 def scenario(kind, **over):
-    return scn.replace(scn.load(CASES[kind]), **{"controller.kind": kind, **HOLD, **over})
+    return scn.replace(scn.load(CASES[kind]), **{"controller.kind": kind, **HOLD, **IDEAL, **over})
 
 
 @pytest.fixture(scope="module")

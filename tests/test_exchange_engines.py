@@ -29,7 +29,7 @@ def _runs(path, sc):
 @pytest.fixture(scope="module")
 def breathing(tmp_path_factory):
     """The flagship scenario (tissue contact: FMU-FMU connections both ways), packaged one-sample delay."""
-    sc = scn.replace(scn.load("breathing"), **{"trajectory.hold": 0.02})
+    sc = scn.replace(scn.load("breathing"), **{"trajectory.hold": 0.02, "plant.profile": "ideal"})
     path = ssp.export_ssp(sc, tmp_path_factory.mktemp("engines") / "breathing.ssp", stop_time=STOP)
     return sc, path, *_runs(path, sc)
 
@@ -85,7 +85,8 @@ def test_jacobi_versus_gauss_seidel_without_delay(tmp_path):
     """Without the block's delay our master applies each command at once (Gauss-Seidel); the SSP engines
     one communication step later (the controller FMU's outputs change only in its step). The tip
     difference stays within h times the tip speed."""
-    sc = scn.replace(scn.load("breathing"), **{"trajectory.hold": 0.02, "controller.delay": False})
+    sc = scn.replace(scn.load("breathing"), **{"trajectory.hold": 0.02, "controller.delay": False,
+                                                   "plant.profile": "ideal"})
     path = ssp.export_ssp(sc, tmp_path / "nodelay.ssp", stop_time=STOP)
     master = engines.run("master", path)
     fmpy = engines.run("fmpy", path)

@@ -57,7 +57,8 @@ def test_export_is_valid_against_the_ssp_schemas(breathing):
     assert len(sets) == 3
     for ps in sets:
         assert ssv.validate(etree.fromstring(etree.tostring(ps))), ssv.error_log
-    assert {"resources/LWR4plus.fmu", "resources/OrganMotion.fmu", "resources/MPCFuzzyController.fmu",
+    # the packaged scenario runs the realistic arm (plant.profile = "lwr4plus")
+    assert {"resources/LWR4plusElastic.fmu", "resources/OrganMotion.fmu", "resources/MPCFuzzyController.fmu",
             "resources/scenario.json"} <= names
     # FMPy's own SSP reader (which validates too) sees the same system
     ssd = read_ssd(str(breathing), validate=True)

@@ -130,7 +130,7 @@ def test_state_event_at_a_joint_limit(lwr):
 def test_me_plant_in_the_master_closed_loop():
     """The master runs the LWR4plus ME FMU as a block (MEBlock) in the scenario's loop; the tip path is
     the CS run's."""
-    sc = scn.replace(scn.load("experiment-one-sine"), **{"controller.kind": "mpc", "run.stop_time": 0.15,
+    sc = scn.replace(scn.load("experiment-one-sine"), **{"controller.kind": "mpc", "run.stop_time": 0.15, "plant.profile": "ideal",
                                                           "trajectory.hold": 0.02})
     fmus = ensure_fmus()
     robot = robot_mod.load(sc.tool_length)
@@ -177,7 +177,7 @@ def test_me_fmu_as_a_system_component():
     interface in the master and gives the CS run's tip path."""
     import dataclasses
 
-    sc = scn.replace(scn.load("experiment-one-sine"), **{"controller.kind": "mpc", "run.stop_time": 0.1,
+    sc = scn.replace(scn.load("experiment-one-sine"), **{"controller.kind": "mpc", "run.stop_time": 0.1, "plant.profile": "ideal",
                                                           "trajectory.hold": 0.02})
     fmus = ensure_fmus()
     robot = robot_mod.load(sc.tool_length)

@@ -91,7 +91,8 @@ def test_servo_model_takes_the_scenario_servo():
 
 @pytest.mark.parametrize("kind", ["mpc", "decoupled"])
 def test_feedforward_removes_most_of_the_servo_lag(kind):
-    s = scenario.replace(scenario.load("experiment-one-sine"), **{"run.stop_time": 3.0, "controller.kind": kind})
+    s = scenario.replace(scenario.load("experiment-one-sine"), **{"run.stop_time": 3.0, "controller.kind": kind,
+                                                                   "plant.profile": "ideal"})  # the servo it models
     on = closedloop.simulate(scenario.replace(s, **{"controller.servo_feedforward": True}), progress=False)
     off = closedloop.simulate(scenario.replace(s, **{"controller.servo_feedforward": False}), progress=False)
     assert on.metrics.rmse_traj_mm < off.metrics.rmse_traj_mm / 5

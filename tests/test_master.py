@@ -415,7 +415,7 @@ def test_fmu_asking_to_terminate_ends_the_run_cleanly(toy, tmp_path, stopping, f
     t_asked = 0.05 + fraction * 1e-3
     assert len(rec) == rows and rec.time[-1] == pytest.approx(0.05 + (rows - 51) * 1e-3, abs=1e-15)
     assert rec.meta["terminated"] == {"component": "a", "time": t_asked, "message": "FMU 'a' asked to terminate",
-                                      "last_row_time": rec.time[-1]}
+                                      "last_row_time": rec.time[-1], "log": []}
     full = Master(progress=False).run(_two_toys(toy), 1.0, 1e-3)  # the same rows as a run that goes on
     assert np.array_equal(rec.data, full.data[:rows])
     assert not (tmp_path / "run_error.json").exists()

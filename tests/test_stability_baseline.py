@@ -19,7 +19,8 @@ P_RCM = (0.5, 0.0, 0.2)
 
 @pytest.fixture(scope="module")
 def setup():
-    s = scenario.load("experiment-one-sine")
+    # the ideal arm: the plant this analysis linearises (the realistic one is issue 11's point 5)
+    s = scenario.replace(scenario.load("experiment-one-sine"), **{"plant.profile": "ideal"})
     robot = robot_mod.load(s.tool_length)
     return s, robot, closedloop.start_configuration(s, robot)
 

@@ -21,7 +21,8 @@ def test_case_fields():
 
 
 def test_fuzzy_crosscheck_within_one_db():
-    s = sc.load("experiment-two-sine")
+    # the ideal arm: the plant the analysis linearises (the realistic one is issue 11's point 5)
+    s = sc.replace(sc.load("experiment-two-sine"), **{"plant.profile": "ideal"})
     plain = cc.crosscheck(s, settle=1.5, periods=2)
     c = cc.crosscheck_fuzzy(s, settle=1.5, periods=2)
     assert abs(plain.measured_db - plain.predicted_db) < 1.0, plain
