@@ -7,10 +7,12 @@ definition of every field (type, default, bounds, unit), which the controller FM
 """
 
 from rcm_cosim.scenario.loader import (ARM_FMUS, CONTROLLERS, DISTURBANCES, PROFILES, SCHEMA, ControllerConfig,
-                                       Disturbance, Plant, Scenario, ScenarioError, arm_parameters, check_geometry,
-                                       from_table, load, lwr_parameters, packaged, plant_link_set, replace)
+                                       Disturbance, Patient, Plant, Scenario, ScenarioError, arm_parameters,
+                                       check_geometry, from_table, load, lwr_parameters, packaged, plant_link_set,
+                                       replace, wall_parameters)
 from rcm_cosim.scenario.schema import FMU_OWNERS, fmu_owner
 
 __all__ = ["ARM_FMUS", "CONTROLLERS", "DISTURBANCES", "FMU_OWNERS", "PROFILES", "SCHEMA", "ControllerConfig",
-           "Disturbance", "Plant", "Scenario", "ScenarioError", "arm_parameters", "check_geometry", "fmu_owner",
-           "from_table", "load", "lwr_parameters", "packaged", "plant_link_set", "replace"]
+           "Disturbance", "Patient", "Plant", "Scenario", "ScenarioError", "arm_parameters", "check_geometry",
+           "fmu_owner", "from_table", "load", "lwr_parameters", "packaged", "plant_link_set", "replace",
+           "wall_parameters"]
