@@ -167,3 +167,17 @@ def test_a_recorded_input_is_read_after_it_is_set():
     assert steps.index(("get", "a.u")) > steps.index(("set", "a.u"))
     with pytest.raises(engines.EngineError, match="component 'a' has no variable 'v'"):
         engines._fmpy_schedule(mds, LINKS, ["a.v"], "feedthrough", [])
+
+
+def test_the_realistic_arm_with_sensor_noise_runs_the_same_in_every_engine(tmp_path):
+    """plant.profile = lwr4plus with noise on: the seeded sensors give the same run in the block loop,
+    our master and FMPy on the SSP (the delayed controller's first output is the start configuration,
+    not the noisy first measurement, in the block as in its FMU)."""
+    sc = scn.replace(scn.load("breathing"), **{"trajectory.hold": 0.02, "plant.profile": "lwr4plus"})
+    assert sc.plant.noise
+    path = ssp.export_ssp(sc, tmp_path / "real.ssp", stop_time=0.2)
+    master, fmpy = engines.run("master", path), engines.run("fmpy", path)
+    block = engines.run_block(sc, stop_time=0.2)
+    for a in engines.compare([block, master, fmpy], sc)[1:]:
+        assert a.max_tip_m == 0.0 and a.same_printed, a
+    assert np.abs(block.vector("lwr.q_msr", 7) - block.vector("lwr.q", 7)).max() > 1e-6  # the noise is there

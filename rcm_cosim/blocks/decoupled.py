@@ -59,7 +59,8 @@ class DecoupledController(DiscreteBlock):
         self._q_ref = None
 
     def initial_outputs(self, t, inputs):
-        q = np.array([inputs[f"q[{i}]"] for i in range(1, 8)])
+        # the start configuration (the measured angles only without one: they may carry sensor noise)
+        q = self.q_start if self.q_start is not None else np.array([inputs[f"q[{i}]"] for i in range(1, 8)])
         return {**pack("q_ref", q), **pack("qd_ref", np.zeros(7))}
 
     def compute(self, t, inputs):

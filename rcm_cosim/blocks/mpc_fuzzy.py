@@ -145,8 +145,9 @@ class MPCFuzzyController(DiscreteBlock):
                 comp.reset()
 
     def initial_outputs(self, t, inputs):
-        # a delayed block holds the arm where it is during its first sample
-        q = np.array([inputs[f"q[{i}]"] for i in range(1, 8)])
+        # a delayed block holds the arm where it is during its first sample: at the start configuration
+        # (the measured angles only without one: with the realistic arm they carry the sensors' noise)
+        q = self.q_start if self.q_start is not None else np.array([inputs[f"q[{i}]"] for i in range(1, 8)])
         zero3 = np.zeros(3)
         p_tip, u_tool = self._measured_tool(inputs)
         return {**pack("q_ref", q), **pack("qd_ref", np.zeros(7)), **pack("p_cmd", p_tip),
