@@ -545,7 +545,8 @@ def test_breathing_contact_force_is_the_organs_at_the_same_point(plants):
     from rcm_cosim import scenario as scn
     from rcm_cosim.app import closedloop
 
-    sc = scn.replace(scn.load("breathing"), **{"run.stop_time": BREATHING_STOP})
+    # the ideal arm: its tip moves enough within one step for "one step late" to be told apart
+    sc = scn.replace(scn.load("breathing"), **{"run.stop_time": BREATHING_STOP, "plant.profile": "ideal"})
     system, _ = closedloop.build_system(sc, plants)
     rec = Master(progress=False).run(system, sc.stop_time, sc.step)
     organ = system.fmus["organ"]
