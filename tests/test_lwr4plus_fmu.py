@@ -1,7 +1,9 @@
 """Tests of the LWR4plus FMU (rcm_cosim/plants/sources/LWR4plus) through its FMI 2.0 interface, against independent oracles.
 
 Oracles: Pinocchio on the shipped URDF (energy, kinematics), exact time arithmetic, the FMI state machine,
-Model Exchange integrated by FMPy's CVode, and a second importer (libcosim).
+Model Exchange integrated by FMPy's CVode, and a second importer (libcosim). The checks that hold for any
+arm FMU with LWR4plus's inputs and outputs run on both arms, the ideal LWR4plus and the realistic
+LWR4plusElastic (``arm_path``); the elastic arm's own oracles are in test_lwr4plus_elastic_fmu.py.
 
 Error cases run in a subprocess (this file is also a script: ``python test_lwr4plus_fmu.py CASE``) so that a
 crash of the FMU fails the test instead of killing pytest.
@@ -30,6 +32,10 @@ Q = [f"q[{i}]" for i in range(1, NJ + 1)]
 QD = [f"qd[{i}]" for i in range(1, NJ + 1)]
 
 
+#: Both arm FMUs: the ideal rigid one and the realistic elastic one (issue 11), same inputs and outputs.
+ARMS = ("LWR4plus", "LWR4plusElastic")
+
+
 @pytest.fixture(scope="module")
 def path():
     return fmu_path("LWR4plus")
@@ -39,6 +45,23 @@ def path():
 def unzipdir(path, tmp_path_factory):
     d = extract(str(path), unzipdir=str(tmp_path_factory.mktemp("lwr")))
     return d
+
+
+def large_steps(path) -> dict:
+    """Start values that let a large command step run on either arm: the realistic arm would pass its
+    velocity limits and make a safety stop, so there its command's rate is clipped instead."""
+    return {"saturate": True} if Path(path).stem == "LWR4plusElastic" else {}
+
+
+@pytest.fixture(scope="module", params=ARMS)
+def arm_path(request):
+    """Each arm FMU in turn (for the checks that hold for both)."""
+    return fmu_path(request.param)
+
+
+@pytest.fixture(scope="module")
+def arm_dir(arm_path, tmp_path_factory):
+    return extract(str(arm_path), unzipdir=str(tmp_path_factory.mktemp(arm_path.stem)))
 
 
 @pytest.fixture
@@ -79,14 +102,14 @@ def test_free_motion_conserves_energy(path, pin_model):
     assert drift < 1e-6, drift
 
 
-def test_kinematics_match_pinocchio(path, unzipdir, pin_model):
+def test_kinematics_match_pinocchio(arm_path, arm_dir, pin_model):
     """Flange, tip, tool axis and tip velocity at 30 random states vs Pinocchio (1e-12 m, 1e-12 m/s)."""
     pin, model = pin_model
     data = model.createData()
     flange = model.getFrameId("flange")
     rng = np.random.default_rng(7)
     lo, hi = lwr4plus.c_arrays()["LWR_Q_MIN"], lwr4plus.c_arrays()["LWR_Q_MAX"]
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
     try:
         for k in range(30):
             q = rng.uniform(lo, hi)
@@ -123,19 +146,26 @@ def _grid_rows(res, h, n):
     return np.flatnonzero(on_grid)[idx]
 
 
-@pytest.mark.parametrize("q_ref, h_internal, tol_q, tol_qd", [
+@pytest.mark.parametrize("arm, q_ref, h_internal, tol_q, tol_qd", [
     # small step: no torque saturation, RK4 is 4th order; CS error at 1e-4 s measured 1e-9 rad and
     # 1.1e-6 rad/s (against 5e-6 s), ME (rtol 1e-10) 8e-11 rad and 1.6e-8 rad/s: bounds with a x10 margin
-    ([0.015, 0.62, -0.02, -1.38, 0.03, 0.92, 0.04], 1e-4, 1e-8, 1e-5),
+    ("LWR4plus", [0.015, 0.62, -0.02, -1.38, 0.03, 0.92, 0.04], 1e-4, 1e-8, 1e-5),
     # large step: torques saturate, the kinks cut RK4 to low order; CS error at 2e-5 s measured
     # 8e-8 rad and 1.6e-5 rad/s, ME 1e-9 rad and 4e-7 rad/s
-    ([0.3, 0.8, -0.2, -1.2, 0.3, 1.1, 0.5], 2e-5, 1e-6, 1e-4),
-], ids=["smooth", "saturating"])
-def test_model_exchange_agrees_with_co_simulation(path, q_ref, h_internal, tol_q, tol_qd):
+    ("LWR4plus", [0.3, 0.8, -0.2, -1.2, 0.3, 1.1, 0.5], 2e-5, 1e-6, 1e-4),
+    # the elastic arm (command rate clipped at the velocity limits, `saturate`): the largest difference is
+    # in the wrist's 1 kHz joint modes in the first milliseconds; CS - ME measured 9.7e-7 rad, 4.8e-4 rad/s
+    # at the default 6.7e-5 s, 7.7e-8 rad at 3.3e-5 s, 3.8e-9 rad and 2.0e-6 rad/s at 1.6e-5 s (RK4's
+    # 4th order), in both cases: bounds with a x10 margin
+    ("LWR4plusElastic", [0.015, 0.62, -0.02, -1.38, 0.03, 0.92, 0.04], 1.6e-5, 4e-8, 2e-5),
+    ("LWR4plusElastic", [0.3, 0.8, -0.2, -1.2, 0.3, 1.1, 0.5], 1.6e-5, 4e-8, 2e-5),
+], ids=["smooth", "saturating", "elastic-smooth", "elastic-saturating"])
+def test_model_exchange_agrees_with_co_simulation(arm, q_ref, h_internal, tol_q, tol_qd):
     """A servo step response with gravity, friction and a tip force, integrated by the FMU's RK4 (CS) and
     by FMPy's CVode on the Model Exchange interface (rtol 1e-10), compared at every 1 ms output."""
+    path = fmu_path(arm)
     start = {f"q_ref[{i + 1}]": v for i, v in enumerate(q_ref)}
-    start.update({"f_tip[1]": 5.0, "f_tip[3]": -3.0})
+    start.update({"f_tip[1]": 5.0, "f_tip[3]": -3.0, **large_steps(path)})
     outputs = Q + QD + [f"p_tip[{i}]" for i in (1, 2, 3)]
     h, stop = 1e-3, 0.5
     cs = simulate_fmu(str(path), stop_time=stop, output_interval=h, output=outputs,
@@ -168,41 +198,48 @@ def test_servo_holds_reference_and_compensates_gravity(path, unzipdir, pin_model
         s.close()
 
 
-def test_position_limit_clamps_command_and_reports(path, unzipdir):
-    """A command beyond the joint 2 limit is clamped: the joint settles at the limit and reports flag 1."""
+def test_position_limit_clamps_command_and_reports(arm_path, arm_dir):
+    """A command beyond the joint 2 limit is clamped: the joint settles at the limit, and flag 1 is set at
+    exactly the communication points where joint 2 is at or beyond its limit (the ideal arm rests on
+    its end stop 4e-16 rad beyond; the elastic arm overshoots by about 1 mrad and comes to rest 5e-11 rad
+    inside, its links placed by its gravity compensation)."""
     q_max = lwr4plus.c_arrays()["LWR_Q_MAX"][1]
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
+    q2, flag = [], []
     try:
-        s.init({"q_ref[2]": q_max + 0.5})
+        s.init({"q_ref[2]": q_max + 0.5, **large_steps(arm_path)})
         limit_vr = [s.vr[f"limit[{i}]"] for i in range(1, 8)]
         assert s.fmu.getInteger(limit_vr) == [0] * 7
         for k in range(3000):
             s.fmu.doStep(k * 1e-3, 1e-3)
-        q2 = s.real(["q[2]"])[0]
-        assert abs(q2 - q_max) < 0.02  # servo (and end stop) hold it at the limit, not 0.5 rad beyond
-        assert s.fmu.getInteger(limit_vr)[1] & 1 == 1
+            q2.append(s.real(["q[2]"])[0])
+            flag.append(s.fmu.getInteger(limit_vr)[1] & 1)
     finally:
         s.close()
+    q2, flag = np.array(q2), np.array(flag)
+    assert abs(q2[-1] - q_max) < 0.02  # servo (and end stop) hold it at the limit, not 0.5 rad beyond
+    assert flag.any() and np.array_equal(flag == 1, q2 >= q_max)
 
 
-def test_velocity_limit_is_reported(path, unzipdir):
-    """Free wrist spun faster than its limit: flag 2 (over-speed is reported, not stopped)."""
+def test_velocity_limit_is_reported(arm_path, arm_dir):
+    """Free wrist spun faster than its limit: flag 2 (over-speed is reported, not stopped; the elastic
+    arm with `saturate`, without which it makes a safety stop, see test_lwr4plus_elastic_fmu)."""
     qd_max = lwr4plus.c_arrays()["LWR_QD_MAX"][6]
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
     try:
-        s.init({"servo_on": False, "qd0[7]": 1.5 * qd_max, "friction_scale": 0.0})
+        s.init({"servo_on": False, "qd0[7]": 1.5 * qd_max, "friction_scale": 0.0, **large_steps(arm_path)})
         s.fmu.doStep(0.0, 1e-3)
         assert s.fmu.getInteger([s.vr["limit[7]"]])[0] & 2 == 2
     finally:
         s.close()
 
 
-def test_tip_force_enters_as_jacobian_transpose(path, unzipdir):
+def test_tip_force_enters_as_jacobian_transpose(arm_path, arm_dir):
     """Servo off, no gravity, at rest: qdd = M^-1 J^T f, so der(qd) is linear in f_tip (superposition)."""
     base = {"servo_on": False, "gravity[3]": 0.0}
     acc = {}
     for label, f in (("x", (4.0, 0.0, 0.0)), ("z", (0.0, 0.0, -6.0)), ("xz", (4.0, 0.0, -6.0))):
-        s = Slave(path, unzipdir)
+        s = Slave(arm_path, arm_dir)
         try:
             s.init({**base, "f_tip[1]": f[0], "f_tip[2]": f[1], "f_tip[3]": f[2]})
             acc[label] = s.real([f"der(qd[{i}])" for i in range(1, 8)])
@@ -296,11 +333,11 @@ def test_tunable_gains_can_change_after_init(path, unzipdir):
         s.close()
 
 
-def test_fmu_state_get_set_and_serialize(path, unzipdir):
+def test_fmu_state_get_set_and_serialize(arm_path, arm_dir):
     """Rewinding to a saved (or serialised and restored) state reproduces the same steps bit for bit."""
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
     try:
-        s.init({"q_ref[2]": 0.9, "f_tip[1]": 3.0})
+        s.init({"q_ref[2]": 0.9, "f_tip[1]": 3.0, **large_steps(arm_path)})
         h = 1e-3
         for k in range(100):
             s.fmu.doStep(k * h, h)
@@ -328,8 +365,8 @@ def test_fmu_state_get_set_and_serialize(path, unzipdir):
 # ----------------------------------------------------------------------------- time and errors
 
 
-def test_100000_steps_end_exactly_at_100_s(path, unzipdir):
-    s = Slave(path, unzipdir)
+def test_100000_steps_end_exactly_at_100_s(arm_path, arm_dir):
+    s = Slave(arm_path, arm_dir)
     try:
         s.init({"h_internal": 1e-3})  # one RK4 sub-step per communication step keeps this test fast
         h = 1e-3
@@ -343,9 +380,9 @@ def test_100000_steps_end_exactly_at_100_s(path, unzipdir):
         s.close()
 
 
-def test_variable_step_lands_on_communication_points(path, unzipdir):
+def test_variable_step_lands_on_communication_points(arm_path, arm_dir):
     """Steps that are not multiples of h_internal end exactly on the master's points."""
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
     try:
         s.init({"h_internal": 4e-4})
         times = [0.0, 0.00125, 0.0031, 0.0031 + 1e-6, 0.01, 0.37]
@@ -463,8 +500,8 @@ def run_error_case(name: str, path: str) -> dict:
 
 
 @pytest.mark.parametrize("case", list(ERROR_CASES), ids=list(ERROR_CASES))
-def test_error_returns_fmi2error_with_message(case, path):
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), case, str(path)], capture_output=True, text=True,
+def test_error_returns_fmi2error_with_message(case, arm_path):
+    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), case, str(arm_path)], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, f"host process died or failed: {proc.returncode}\n{proc.stderr[-2000:]}"
     result = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -479,7 +516,7 @@ def test_error_returns_fmi2error_with_message(case, path):
 # ----------------------------------------------------------------------------- second importer
 
 
-def test_libcosim_gives_the_same_outputs_as_fmpy(path, unzipdir):
+def test_libcosim_gives_the_same_outputs_as_fmpy(arm_path, arm_dir):
     cosim = pytest.importorskip("libcosimpy")
     from libcosimpy.CosimEnums import CosimVariableType  # noqa: F401  (import check)
     from libcosimpy.CosimExecution import CosimExecution
@@ -489,11 +526,11 @@ def test_libcosim_gives_the_same_outputs_as_fmpy(path, unzipdir):
 
     del cosim
     log_output_level(CosimLogLevel.ERROR)
-    start = {"q_ref[2]": 0.9, "q_ref[4]": -1.0, "f_tip[3]": -4.0, "tool_length": 0.3}
+    start = {"q_ref[2]": 0.9, "q_ref[4]": -1.0, "f_tip[3]": -4.0, "tool_length": 0.3, **large_steps(arm_path)}
     names = Q + QD + [f"tau[{i}]" for i in range(1, 8)] + [f"p_tip[{i}]" for i in (1, 2, 3)]
     steps, h = 300, 1e-3
 
-    s = Slave(path, unzipdir)
+    s = Slave(arm_path, arm_dir)
     try:
         s.init(start)
         ref = []
@@ -504,19 +541,25 @@ def test_libcosim_gives_the_same_outputs_as_fmpy(path, unzipdir):
         s.close()
 
     ex = CosimExecution.from_step_size(step_size=int(round(h * 1e9)))
-    idx = ex.add_local_slave(local_slave=CosimLocalSlave(fmu_path=str(path), instance_name="arm"))
+    idx = ex.add_local_slave(local_slave=CosimLocalSlave(fmu_path=str(arm_path), instance_name="arm"))
     obs = CosimObserver.create_last_value()
     ex.add_observer(obs)
-    vr = {v.name: v.valueReference for v in read_model_description(str(path)).modelVariables}
+    variables = {v.name: v for v in read_model_description(str(arm_path)).modelVariables}
+    vr = {name: v.valueReference for name, v in variables.items()}
     for name, value in start.items():
-        assert ex.real_initial_value(idx, vr[name], value)
+        setter = ex.boolean_initial_value if variables[name].type == "Boolean" else ex.real_initial_value
+        assert setter(idx, vr[name], value)
     got = []
     for _ in range(steps):
         assert ex.step()
         got.append(obs.last_real_values(idx, [vr[n] for n in names]))
     ref, got = np.array(ref), np.array(got)
     assert np.abs(ref[-1, 1] - 0.6) > 0.05  # joint 2 moved towards 0.9
-    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+    # the ideal arm: the same numbers; the elastic arm: its joint-control ticks split the RK4 sub-steps at
+    # times libcosim (integer nanoseconds) and FMPy (k h) may place an ulp apart, and its stiff joint
+    # springs carry that rounding into the states (measured: 1e-11 N m on torques of about 1 N m)
+    tol = 1e-12 if Path(arm_path).stem == "LWR4plus" else 1e-9
+    np.testing.assert_allclose(got, ref, rtol=tol, atol=tol)
 
 
 if __name__ == "__main__":  # error cases, one per process

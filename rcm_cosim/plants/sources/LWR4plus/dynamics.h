@@ -22,9 +22,12 @@ typedef struct {
     double J[6];
 } LwrLink;
 
-/* A set of the 7 links' inertial parameters. */
+/* A set of the 7 links' inertial parameters, with the cosines and sines of the table's DH alphas
+ * (constants the recursions need at every call). */
 typedef struct {
     LwrLink link[LWR_NJ];
+    double cos_alpha[LWR_NJ];
+    double sin_alpha[LWR_NJ];
 } LwrLinks;
 
 /* Fills a link set from per-link mass[7] (kg), centre of mass com[7*3] (m, row-major x, y, z) and
@@ -72,6 +75,21 @@ void lwr_mass_matrix_links(const LwrLinks *L, const double q[LWR_NJ], double M[L
 void lwr_gravity_links(const LwrLinks *L, const double q[LWR_NJ], const double gravity[3], double g[LWR_NJ]);
 int lwr_forward_dynamics_links(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
                                const double tau[LWR_NJ], const double gravity[3], double qdd[LWR_NJ]);
+
+/* Forces on the tool, in the base frame, at points of the tool axis (flange z), given by their distance
+ * from the flange origin along that axis: f_tip at tip_offset (the tool length), f_wall at wall_offset. */
+typedef struct {
+    double f_tip[3];
+    double tip_offset;
+    double f_wall[3];
+    double wall_offset;
+} LwrToolForces;
+
+/* Forward dynamics with forces on the tool: M(q) qdd = tau - C qd - g + J_tip^T f_tip + J_wall^T f_wall
+ * (as an external wrench on link 7 inside the Newton-Euler recursion). ext NULL: no forces. */
+int lwr_forward_dynamics_tool(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
+                              const double tau[LWR_NJ], const double gravity[3], const LwrToolForces *ext,
+                              double qdd[LWR_NJ]);
 
 /* Linear-velocity Jacobians (3 x 7 row-major, base frame) of the tool tip and of the flange origin,
  * from one evaluation of the kinematics. */
