@@ -415,7 +415,7 @@ def test_fmu_asking_to_terminate_ends_the_run_cleanly(toy, tmp_path, stopping, f
     t_asked = 0.05 + fraction * 1e-3
     assert len(rec) == rows and rec.time[-1] == pytest.approx(0.05 + (rows - 51) * 1e-3, abs=1e-15)
     assert rec.meta["terminated"] == {"component": "a", "time": t_asked, "message": "FMU 'a' asked to terminate",
-                                      "last_row_time": rec.time[-1]}
+                                      "last_row_time": rec.time[-1], "log": []}
     full = Master(progress=False).run(_two_toys(toy), 1.0, 1e-3)  # the same rows as a run that goes on
     assert np.array_equal(rec.data, full.data[:rows])
     assert not (tmp_path / "run_error.json").exists()
@@ -545,7 +545,8 @@ def test_breathing_contact_force_is_the_organs_at_the_same_point(plants):
     from rcm_cosim import scenario as scn
     from rcm_cosim.app import closedloop
 
-    sc = scn.replace(scn.load("breathing"), **{"run.stop_time": BREATHING_STOP})
+    # the ideal arm: its tip moves enough within one step for "one step late" to be told apart
+    sc = scn.replace(scn.load("breathing"), **{"run.stop_time": BREATHING_STOP, "plant.profile": "ideal"})
     system, _ = closedloop.build_system(sc, plants)
     rec = Master(progress=False).run(system, sc.stop_time, sc.step)
     organ = system.fmus["organ"]

@@ -129,10 +129,10 @@ def test_undeclared_dependencies_do_not_exist(fmus, name, tmp_path):
             fmu.setReal([vr[known]], [base_values[known]])
     if name == "OrganMotion":
         assert {"f_contact[3]", "penetration"} <= changed_any  # the feedthrough is real
-    elif name == "LWR4plusElastic":  # its motor torque is held between controller ticks (discrete)
-        assert {"p_tip[1]", "tau_J[1]", "q[1]"} <= changed_any
     elif name == "AbdominalWall":
         assert {"f_wall[1]", "f_wall[3]", "s_wall", "wall_force", "e_wall[1]"} <= changed_any
+    elif name == "LWR4plusElastic":  # its motor torque is held between controller ticks (discrete)
+        assert {"p_tip[1]", "tau_J[1]", "q[1]"} <= changed_any
     else:
         assert {"p_tip[1]", "tau[1]", "q[1]"} <= changed_any
     fmu.terminate()

@@ -1,7 +1,6 @@
 """Build FMUs from their C sources: the one build entry point, with a content-hash cache.
 
-The plant FMUs (:data:`FMU_NAMES`: LWR4plus, LWR4plusElastic, OrganMotion, AbdominalWall) live in
-``rcm_cosim/plants/sources/<Name>/``
+The plant FMUs (:data:`FMU_NAMES`: LWR4plus, LWR4plusElastic, OrganMotion, AbdominalWall) live in ``rcm_cosim/plants/sources/<Name>/``
 (package data), the small test models in ``tests/fmus/<Name>/``; :func:`build_fmu` builds any such model
 folder. A folder holds the model's equations (C, written against ``sources/common/model.h``), its variable
 table ``variables.json`` and its ``description.json``. The jobs are split by module:
@@ -332,7 +331,7 @@ def ensure_fmus3(out_dir: str | os.PathLike | None = None) -> dict[str, Path]:
 
 
 def fmu_path(name: str, out_dir: str | os.PathLike | None = None, fmi_version: str = "2.0") -> Path:
-    """Path of one up-to-date plant FMU (a name of :data:`FMU_NAMES`), building it if needed."""
+    """Path of one up-to-date FMU (one of :data:`FMU_NAMES`, e.g. ``"LWR4plus"``), building it if needed."""
     if name not in FMU_NAMES:
         raise FmuBuildError(f"unknown FMU {name!r} (known: {FMU_NAMES})")
     return _ensure(out_dir, _check_version(fmi_version))[name]
