@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rcm_cosim.app import table1
-from rcm_cosim.cosim.errors import CosimError
+from rcm_cosim.app.closedloop import SafetyStop
 
 
 def test_eight_cases_with_the_papers_values():
@@ -224,14 +224,19 @@ def test_a_failed_run_is_a_result_and_the_others_go_on(tmp_path, monkeypatch):
 
     def stop_seed_two(scenario, out_dir=None, **kw):
         if "lwr4plus-seed02" in str(out_dir):
-            raise CosimError("safety stop: joint 4 at 2.31 rad/s exceeds its limit 2.23 rad/s (128 deg/s) "
+            raise SafetyStop("safety stop: joint 4 at 2.31 rad/s exceeds its limit 2.23 rad/s (128 deg/s) "
                              "at t = 0.012 s", component="lwr", time=0.012)
-        return real(scenario, out_dir=out_dir, **kw)
+        result = real(scenario, out_dir=out_dir, **kw)
+        if "lwr4plus-seed01" in str(out_dir):  # a stand-in for the patient's wall force in summary.json
+            path = out_dir / "summary.json"
+            path.write_text(json.dumps({**json.loads(path.read_text()), "peak_wall_force_n": 2.5}))
+        return result
 
     monkeypatch.setattr(table1, "simulate", stop_seed_two)
     table = table1.run_table1(tmp_path, stop_time=0.05, jobs=1, cases=table1.CASES[:1], extras=False, seeds=2)
     real_row = next(r for r in table.rows if r.plant == "lwr4plus")
     assert real_row.failed == 1 and real_row.seeds == 2 and real_row.rmse_traj_mm is not None
     assert "safety stop: joint 4" in real_row.runs[1]["error"] and real_row.runs[0]["error"] is None
+    assert real_row.peak_wall_force_n == 2.5 and real_row.runs[0]["peak_wall_force_n"] == 2.5  # seed 1 only
     stopped = tmp_path / "cases" / "lwr4plus-seed02" / table1.CASES[0].id
-    assert json.loads((stopped / "run_error.json").read_text())["exception"] == "CosimError"
+    assert json.loads((stopped / "run_error.json").read_text())["exception"] == "SafetyStop"
