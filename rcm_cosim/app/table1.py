@@ -261,7 +261,8 @@ class Run:
     """Where one run went: its output folder, scenario name and controller kind (for its figures).
 
     ``figures``: whether its signals.csv is kept for the figures (the ideal runs and the realistic
-    plant's first seed; the others drop it once their summary.json is written, unless asked to keep it).
+    plant's first seed of the eight cases; the others drop it once their summary.json is written, unless
+    asked to keep it: reading a run's signals for its figures costs a few seconds in the parent).
     """
 
     group: str
@@ -627,7 +628,8 @@ def _work(out: Path, stop_time, cases, plan: Plan) -> list:
             work.append(Job(group, case, IDEAL, None, folder(out, group, IDEAL, None, case), **common))
         if REALISTIC in plan.plants:
             work += [Job(group, case, REALISTIC, i, folder(out, group, REALISTIC, i, case),
-                         mass_scale=scales[base], figures=(i == 1), **common) for i in range(1, n_seeds + 1)]
+                         mass_scale=scales[base], figures=(i == 1 and group == "main"), **common)
+                     for i in range(1, n_seeds + 1)]
     return work
 
 
@@ -732,8 +734,8 @@ def run_table1(out_dir, stop_time: float | None = None, jobs: int = 2, cases=CAS
 
     Each run goes to ``out_dir/<group>/<plant>/<case>`` with its signals.csv and summary.json
     (:func:`folder`: ``<group>`` is ``cases`` for the eight cases, else the extra's name; ``<plant>`` is
-    ``ideal`` or ``lwr4plus-seedNN``). Of the realistic plant's runs only the first seed's keep
-    signals.csv (for the figures) unless `keep_signals`.
+    ``ideal`` or ``lwr4plus-seedNN``). Of the realistic plant's runs only the first seed's of the eight
+    cases keep signals.csv (for the figures) unless `keep_signals`.
 
     Parameters
     ----------

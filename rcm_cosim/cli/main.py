@@ -257,32 +257,7 @@ def _add_run_parser(sub) -> None:
     p.set_defaults(func=cmd_replay)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand."""
-    parser = argparse.ArgumentParser(
-        prog="rcm-cosim", formatter_class=Formatter, epilog=EPILOG,
-        description="Co-simulation of a KUKA LWR4+ arm holding a laparoscopic tool under a remote-centre-of-motion "
-                    "constraint: closed-loop runs, the paper's Table 1, stability analysis, FMU and SSP exchange. "
-                    "'rcm-cosim COMMAND --help' shows a command's options and examples.")
-    parser.add_argument("--version", action="version", version=f"rcm-cosim {__version__}",
-                        help="print the package version and exit")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
-
-    p = sub.add_parser("build-fmus", **subparser_kwargs(
-        "build-fmus", "build the plant FMUs (LWR4plus.fmu, OrganMotion.fmu)",
-        "Build the plant FMUs (LWR4plus.fmu: the arm with its joint servo and tool; OrganMotion.fmu: breathing "
-        "organ, trocar motion, tissue contact) from their C sources, for FMI 2.0 and 3.0, and print their paths. "
-        "Every command builds them on first use too; an FMU is rebuilt only when one of its inputs changed."))
-    p.add_argument("--out-dir", default=None,
-                   help="output folder (default: build/fmus in a checkout, else a user cache; $RCM_COSIM_FMU_DIR)")
-    p.add_argument("--force", action="store_true", help="rebuild even when the FMUs are up to date")
-    p.add_argument("--fmi-version", choices=("2.0", "3.0", "all"), default="all",
-                   help="which FMI version(s) to build (default: all)")
-    p.set_defaults(func=cmd_build_fmus)
-
-    _add_run_parser(sub)
-
+def _add_table1_parser(sub) -> None:
     p = sub.add_parser("table1", **subparser_kwargs(
         "table1", "reproduce the paper's Table 1 (eight cases, on the ideal and the realistic plant)",
         "Run the eight cases of the paper's Table 1 (experiment one: decoupled baseline against MPC; experiment "
@@ -311,10 +286,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-extras", action="store_true",
                    help="only the eight cases (none of the variants, the equal-gain or the pivot runs)")
     p.add_argument("--keep-signals", action="store_true",
-                   help="keep every run's signals.csv (default: the ideal runs' and the first seed's, for the "
-                        "figures; the others' summary.json holds their metrics)")
+                   help="keep every run's signals.csv (default: the ideal runs' and the eight cases' first seed's, "
+                        "for the figures; the others' summary.json holds their metrics)")
     p.add_argument("--quiet", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
     p.set_defaults(func=cmd_table1)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="rcm-cosim", formatter_class=Formatter, epilog=EPILOG,
+        description="Co-simulation of a KUKA LWR4+ arm holding a laparoscopic tool under a remote-centre-of-motion "
+                    "constraint: closed-loop runs, the paper's Table 1, stability analysis, FMU and SSP exchange. "
+                    "'rcm-cosim COMMAND --help' shows a command's options and examples.")
+    parser.add_argument("--version", action="version", version=f"rcm-cosim {__version__}",
+                        help="print the package version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("build-fmus", **subparser_kwargs(
+        "build-fmus", "build the plant FMUs (LWR4plus.fmu, OrganMotion.fmu)",
+        "Build the plant FMUs (LWR4plus.fmu: the arm with its joint servo and tool; OrganMotion.fmu: breathing "
+        "organ, trocar motion, tissue contact) from their C sources, for FMI 2.0 and 3.0, and print their paths. "
+        "Every command builds them on first use too; an FMU is rebuilt only when one of its inputs changed."))
+    p.add_argument("--out-dir", default=None,
+                   help="output folder (default: build/fmus in a checkout, else a user cache; $RCM_COSIM_FMU_DIR)")
+    p.add_argument("--force", action="store_true", help="rebuild even when the FMUs are up to date")
+    p.add_argument("--fmi-version", choices=("2.0", "3.0", "all"), default="all",
+                   help="which FMI version(s) to build (default: all)")
+    p.set_defaults(func=cmd_build_fmus)
+
+    _add_run_parser(sub)
+
+    _add_table1_parser(sub)
 
     p = sub.add_parser("report", **subparser_kwargs(
         "report", "run the studies (Table 1, stability) and write reports/ (Markdown, HTML, figures)",

@@ -1,10 +1,10 @@
 """Table 1's files: table1.json, table1.md and the figures, from a :class:`rcm_cosim.app.table1.Table1`.
 
 :func:`write_table1` writes table1.json (the table and, if given, the controllers' margins), the
-``path.png`` and ``errors.png`` of each run that kept its signals.csv (the ideal plant's runs and the
-realistic plant's first seed), one figure per experiment, path and plant with both controllers overlaid
-(like the paper's Figs. 8-11) and table1.md, which shows both plants side by side (the realistic one as
-mean ± sample standard deviation over its seeds).
+``path.png`` and ``errors.png`` of each run that kept its signals.csv for them (the ideal plant's runs
+and the realistic plant's first seed of the eight cases), one figure per experiment, path and plant
+with both controllers overlaid (like the paper's Figs. 8-11) and table1.md, which shows both plants side
+by side (the realistic one as mean ± sample standard deviation over its seeds).
 """
 
 from __future__ import annotations
