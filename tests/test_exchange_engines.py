@@ -29,7 +29,7 @@ def _runs(path, sc):
 @pytest.fixture(scope="module")
 def breathing(tmp_path_factory):
     """The flagship scenario (tissue contact: FMU-FMU connections both ways), packaged one-sample delay."""
-    sc = scn.replace(scn.load("breathing"), **{"trajectory.hold": 0.02})
+    sc = scn.replace(scn.load("breathing"), **{"trajectory.hold": 0.02, "plant.profile": "ideal"})
     path = ssp.export_ssp(sc, tmp_path_factory.mktemp("engines") / "breathing.ssp", stop_time=STOP)
     return sc, path, *_runs(path, sc)
 
@@ -60,7 +60,9 @@ def test_breathing_contact_force_agrees_between_master_and_fmpy(breathing):
     for i in (1, 2):  # the tangential components too (to 1 % of the largest)
         s = f"organ.f_contact[{i}]"
         assert np.abs(by["master"][s] - by["fmpy"][s]).max() <= 0.01 * np.abs(by["fmpy"][s]).max() + 1e-12
-    assert np.abs(late - other).max() > 0.05 * np.abs(other).max()  # so one step late would show
+    # so one step late would show: beyond twice the 1 % agreement (measured 3 % with the abdominal wall in
+    # the loop, whose damping slows the tip's motion into the tissue; 5 % or more without it)
+    assert np.abs(late - other).max() > 0.02 * np.abs(other).max()
 
 
 def test_libcosim_is_a_jacobi_engine(breathing):
@@ -85,7 +87,8 @@ def test_jacobi_versus_gauss_seidel_without_delay(tmp_path):
     """Without the block's delay our master applies each command at once (Gauss-Seidel); the SSP engines
     one communication step later (the controller FMU's outputs change only in its step). The tip
     difference stays within h times the tip speed."""
-    sc = scn.replace(scn.load("breathing"), **{"trajectory.hold": 0.02, "controller.delay": False})
+    sc = scn.replace(scn.load("breathing"), **{"trajectory.hold": 0.02, "controller.delay": False,
+                                                   "plant.profile": "ideal"})
     path = ssp.export_ssp(sc, tmp_path / "nodelay.ssp", stop_time=STOP)
     master = engines.run("master", path)
     fmpy = engines.run("fmpy", path)
@@ -164,3 +167,17 @@ def test_a_recorded_input_is_read_after_it_is_set():
     assert steps.index(("get", "a.u")) > steps.index(("set", "a.u"))
     with pytest.raises(engines.EngineError, match="component 'a' has no variable 'v'"):
         engines._fmpy_schedule(mds, LINKS, ["a.v"], "feedthrough", [])
+
+
+def test_the_realistic_arm_with_sensor_noise_runs_the_same_in_every_engine(tmp_path):
+    """plant.profile = lwr4plus with noise on: the seeded sensors give the same run in the block loop,
+    our master and FMPy on the SSP (the delayed controller's first output is the start configuration,
+    not the noisy first measurement, in the block as in its FMU)."""
+    sc = scn.replace(scn.load("breathing"), **{"trajectory.hold": 0.02, "plant.profile": "lwr4plus"})
+    assert sc.plant.noise
+    path = ssp.export_ssp(sc, tmp_path / "real.ssp", stop_time=0.2)
+    master, fmpy = engines.run("master", path), engines.run("fmpy", path)
+    block = engines.run_block(sc, stop_time=0.2)
+    for a in engines.compare([block, master, fmpy], sc)[1:]:
+        assert a.max_tip_m == 0.0 and a.same_printed, a
+    assert np.abs(block.vector("lwr.q_msr", 7) - block.vector("lwr.q", 7)).max() > 1e-6  # the noise is there
