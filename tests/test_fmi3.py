@@ -181,12 +181,6 @@ def _inputs(name):
         cols = {"q_ref[2]": 0.6 + 0.3 * np.sin(2 * np.pi * t), "q_ref[4]": -1.2 + 0.4 * t,
                 "qd_ref[2]": 0.6 * np.pi * np.cos(2 * np.pi * t), "f_tip[3]": -5.0 * np.sin(3 * t)}
         start = {"tool_length": 0.3, "h_internal": 4e-4}
-    elif name == "LWR4plusElastic":
-        # the same commands; its own (smaller) internal step, the command's rate clipped at the velocity
-        # limits instead of a safety stop, noise and latency as by default
-        cols = {"q_ref[2]": 0.6 + 0.3 * np.sin(2 * np.pi * t), "q_ref[4]": -1.2 + 0.4 * t,
-                "f_tip[3]": -5.0 * np.sin(3 * t)}
-        start = {"tool_length": 0.3, "saturate": True}
     elif name == "LWR4plusElastic":  # slower: the stiff elastic arm would reach its velocity limit (a stop)
         cols = {"q_ref[2]": 0.6 + 0.1 * np.sin(2 * np.pi * t), "q_ref[4]": -1.4 + 0.2 * t,
                 "f_tip[3]": -5.0 * np.sin(3 * t), "f_wall[1]": 2.0 * np.sin(5 * t), "s_wall": 0.1 + 0 * t}
@@ -231,7 +225,7 @@ def test_co_simulation_equals_fmi2(fmus2, fmus3, name):
     r2, r3 = simulate_fmu(str(fmus2[name]), **kw), simulate_fmu(str(fmus3[name]), **kw)
     assert len(r3) == len(r2) == 1001
     assert np.array_equal(r3["time"], r2["time"])
-    moving = "q[2]" if name == "LWR4plus" else names[0]
+    moving = "q[2]" if name in ("LWR4plus", "LWR4plusElastic") else names[0]
     assert np.ptp(r2[moving]) > 1e-3  # a real motion is compared
     assert _max_rel_diff(r2, r3, names) <= 1e-12  # measured: 0 (bit-identical)
 
