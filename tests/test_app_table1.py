@@ -25,7 +25,8 @@ def test_eight_cases_with_the_papers_values():
 
 
 def test_plant_overrides_name_the_interfaces_fields():
-    assert table1.plant_overrides("ideal", 3, 0.2) == {"plant": {"profile": "ideal"}}  # the whole section
+    # the earlier plant: the whole [plant] and [patient] sections, no wall
+    assert table1.plant_overrides("ideal", 3, 0.2) == {"plant": {"profile": "ideal"}, "patient": {"wall": False}}
     assert table1.plant_overrides("lwr4plus", 3, 0.2) == {
         "plant.profile": "lwr4plus", "plant.seed": 3, "plant.mismatch_seed": 3, "plant.mass_scale": 0.2}
     with pytest.raises(table1.Table1Error, match="unknown plant 'rigid'; known: ideal, lwr4plus"):
@@ -33,9 +34,10 @@ def test_plant_overrides_name_the_interfaces_fields():
     # a scenario that sets the realistic arm's fields still runs on the ideal plant (which refuses them)
     from rcm_cosim.scenario import load, replace
 
-    s = replace(load("experiment-one-sine"), **{"plant.mass_scale": 0.05, "plant.seed": 4})
+    s = replace(load("experiment-one-sine"), **{"plant.mass_scale": 0.05, "plant.seed": 4,
+                                                "patient.wall_stiffness": 800.0})
     ideal = replace(s, **table1.plant_overrides("ideal"))
-    assert ideal.config["plant"]["profile"] == "ideal"
+    assert ideal.config["plant"]["profile"] == "ideal" and ideal.config["patient"]["wall"] is False
     real = replace(s, **table1.plant_overrides("lwr4plus", 3, 0.2))
     assert (real.config["plant"]["seed"], real.config["plant"]["mass_scale"]) == (3, 0.2)
 

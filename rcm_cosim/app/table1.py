@@ -7,9 +7,11 @@ gains, disturbance) comes from the scenario files, so the table is reproducible 
 
 Every case runs on two plants (``plant.profile``):
 
-- ``ideal``: the rigid twin of the controller's own model. Deterministic, so one run per case.
+- ``ideal``: the rigid twin of the controller's own model, without the abdominal wall: the plant as it was
+  before the realistic one (its rows reproduce the earlier Table 1). Deterministic, so one run per case.
 - ``lwr4plus``: the realistic arm (elastic joints, the joint impedance controller, friction, sensor noise
-  and quantisation, FRI latency, model mismatch; docs/realistic-plant.md), over N seeds. Seed ``i``
+  and quantisation, FRI latency, model mismatch; docs/realistic-plant.md) holding the tool through the
+  scenario's patient (the compliant abdominal wall, on in the packaged scenarios), over N seeds. Seed ``i``
   (1..N) sets both the sensor-noise seed ``plant.seed`` and the mismatch draw ``plant.mismatch_seed``;
   the mismatch's size ``plant.mass_scale`` is the scenario's, or :data:`DEFAULT_MASS_SCALE` where the
   scenario leaves it at 0 (or the value the caller gives). Every case sees the same N draws, so two
@@ -144,11 +146,14 @@ def plant_overrides(plant: str, seed: int | None = None, mass_scale: float = 0.0
     """Scenario overrides that put a case on `plant` (``"ideal"`` or ``"lwr4plus"``).
 
     The realistic plant gets the noise seed and the mismatch draw `seed` and the mismatch size
-    `mass_scale` (relative std, 1). The ideal plant takes none of them: its override is the whole
-    ``[plant]`` section, so a scenario's realistic-arm fields (which the ideal profile refuses) go.
+    `mass_scale` (relative std, 1), and the scenario's patient (the abdominal wall, on by default).
+    The ideal plant is the regression baseline, the plant as it was before the realistic one: the rigid
+    twin without the abdominal wall (``patient.wall = false``), so its rows reproduce the earlier Table 1
+    bit for bit. Its override is the whole ``[plant]`` and ``[patient]`` sections, so a scenario's
+    realistic-arm and wall fields (which the ideal profile and a scenario without the wall refuse) go.
     """
     if plant == IDEAL:
-        return {"plant": {"profile": IDEAL}}
+        return {"plant": {"profile": IDEAL}, "patient": {"wall": False}}
     if plant == REALISTIC:
         return {"plant.profile": REALISTIC, "plant.seed": int(seed), "plant.mismatch_seed": int(seed),
                 "plant.mass_scale": float(mass_scale)}
@@ -194,8 +199,9 @@ def equal_gain_overrides(case: Case, gain: float = EQUAL_GAIN) -> dict:
 
 NOTE = ("RMSE in mm over the whole run; the paper's robot was kinematic, ours has the LWR4+ dynamics and "
         "joint servo in the loop and a one-sample computation delay. Plant ideal: the rigid twin of the "
-        "controller's model, one run (deterministic). Plant lwr4plus: the realistic arm (elastic joints, "
-        "joint impedance controller, friction, sensor noise, FRI latency, model mismatch), " + STD_NOTE + ".")
+        "controller's model without the abdominal wall (the earlier plant), one run (deterministic). Plant "
+        "lwr4plus: the realistic arm (elastic joints, joint impedance controller, friction, sensor noise, FRI "
+        "latency, model mismatch) through the scenario's abdominal wall, " + STD_NOTE + ".")
 
 
 #: The metrics a row averages over the seeds (mm, and N for the wall force).

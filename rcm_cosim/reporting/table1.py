@@ -207,8 +207,9 @@ def _setup_md(setup: dict) -> list:
         return [f"Plants: {', '.join(setup.get('plants', [IDEAL]))}.", ""]
     scale = setup["mass_scale"]
     scale = f"{scale:g}" if isinstance(scale, (int, float)) else json.dumps(scale)
-    return [f"Plants: {IDEAL} (the rigid twin of the controller's model; deterministic, one run per case) and "
-            f"{REALISTIC} (the realistic arm) over {len(setup['seeds'])} seeds per case "
+    return [f"Plants: {IDEAL} (the rigid twin of the controller's model without the abdominal wall, the earlier "
+            f"plant; deterministic, one run per case) and {REALISTIC} (the realistic arm through the scenario's "
+            f"abdominal wall) over {len(setup['seeds'])} seeds per case "
             f"({len(setup['extra_seeds'])} for the extra runs); {setup['seed_meaning']}. Model mismatch: "
             f"relative std plant.mass_scale = {scale} ({', '.join(setup['mass_scale_source'])}; the table's "
             f"default where a scenario leaves it at 0 is {setup['default_mass_scale']:g}, an assumption "
