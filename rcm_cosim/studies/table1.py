@@ -16,7 +16,8 @@ from rcm_cosim.scenario import load
 from rcm_cosim.stability import models, servo, tuning
 from rcm_cosim.stability.baseline import gain_margins
 
-TITLE = "Table 1: MPC against the decoupled baseline, MPC with and without fuzzy compensation"
+TITLE = ("Table 1: MPC against the decoupled baseline, MPC with and without fuzzy compensation, on the ideal and "
+         "the realistic arm")
 
 
 def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras=True, on_progress=None,
