@@ -59,6 +59,7 @@ def test_markdown_shows_both_plants_side_by_side_with_their_spread():
     assert "ideal: mpc 0.1 vs decoupled 0.15: holds; lwr4plus: mpc 0.11 ± 0.01 vs decoupled 0.06 ± 0.01: " \
            "DOES NOT HOLD on the mean, in 0 of 3 seeds" in md
     assert "## What the realistic arm changes" in md and "A finding, not something to tune away" in md
+    assert "On lwr4plus a claim holds when it holds for the means over the seeds" in md
     assert "held on the ideal plant and does not hold on lwr4plus" in md
 
 

@@ -171,6 +171,14 @@ def _verdicts_md(verdicts) -> list:
             for (exp, traj, metric, _, _), vs in claims.items()]
 
 
+def _rule_md(verdicts) -> list:
+    if not any(v.plant == REALISTIC for v in verdicts):
+        return []
+    return [f"On {REALISTIC} a claim holds when it holds for the means over the seeds; \"in k of N seeds\" "
+            "counts the seeds in which it holds with both controllers on the same noise and mismatch draw (a "
+            "run that ended in an error loses its seed).", ""]
+
+
 def _findings_md(findings, verdicts) -> list:
     if not any(v.plant == REALISTIC for v in verdicts) or not any(v.plant == IDEAL for v in verdicts):
         return []
@@ -231,7 +239,7 @@ def markdown(table, figures: list, margins: dict | None = None) -> str:
              f"rcm-cosim {table.version}; scenarios: {', '.join(table.scenarios)} "
              "(their files hold every parameter).", ""]
     lines += _setup_md(table.setup) + _rows_md(table.rows)
-    lines += ["", "## The paper's claims on our numbers", ""] + _verdicts_md(table.verdicts)
+    lines += ["", "## The paper's claims on our numbers", ""] + _rule_md(table.verdicts) + _verdicts_md(table.verdicts)
     lines += [""] + _findings_md(table.findings, table.verdicts)
     lines += [f"Note: {table.note}", ""] + _failures_md(table.runs)
     for name, v in (table.variants or {}).items():
