@@ -1,10 +1,10 @@
 """Table 1's files: table1.json, table1.md and the figures, from a :class:`rcm_cosim.app.table1.Table1`.
 
 :func:`write_table1` writes table1.json (the table and, if given, the controllers' margins), the
-``path.png`` and ``errors.png`` of each run that kept its signals.csv (the ideal plant's runs and the
-realistic plant's first seed), one figure per experiment, path and plant with both controllers overlaid
-(like the paper's Figs. 8-11) and table1.md, which shows both plants side by side (the realistic one as
-mean ± sample standard deviation over its seeds).
+``path.png`` and ``errors.png`` of each run that kept its signals.csv for them (the ideal plant's runs
+and the realistic plant's first seed of the eight cases), one figure per experiment, path and plant
+with both controllers overlaid (like the paper's Figs. 8-11) and table1.md, which shows both plants side
+by side (the realistic one as mean ± sample standard deviation over its seeds).
 """
 
 from __future__ import annotations
@@ -171,6 +171,14 @@ def _verdicts_md(verdicts) -> list:
             for (exp, traj, metric, _, _), vs in claims.items()]
 
 
+def _rule_md(verdicts) -> list:
+    if not any(v.plant == REALISTIC for v in verdicts):
+        return []
+    return [f"On {REALISTIC} a claim holds when it holds for the means over the seeds; \"in k of N seeds\" "
+            "counts the seeds in which it holds with both controllers on the same noise and mismatch draw (a "
+            "run that ended in an error loses its seed).", ""]
+
+
 def _findings_md(findings, verdicts) -> list:
     if not any(v.plant == REALISTIC for v in verdicts) or not any(v.plant == IDEAL for v in verdicts):
         return []
@@ -207,8 +215,9 @@ def _setup_md(setup: dict) -> list:
         return [f"Plants: {', '.join(setup.get('plants', [IDEAL]))}.", ""]
     scale = setup["mass_scale"]
     scale = f"{scale:g}" if isinstance(scale, (int, float)) else json.dumps(scale)
-    return [f"Plants: {IDEAL} (the rigid twin of the controller's model; deterministic, one run per case) and "
-            f"{REALISTIC} (the realistic arm) over {len(setup['seeds'])} seeds per case "
+    return [f"Plants: {IDEAL} (the rigid twin of the controller's model without the abdominal wall, the earlier "
+            f"plant; deterministic, one run per case) and {REALISTIC} (the realistic arm through the scenario's "
+            f"abdominal wall) over {len(setup['seeds'])} seeds per case "
             f"({len(setup['extra_seeds'])} for the extra runs); {setup['seed_meaning']}. Model mismatch: "
             f"relative std plant.mass_scale = {scale} ({', '.join(setup['mass_scale_source'])}; the table's "
             f"default where a scenario leaves it at 0 is {setup['default_mass_scale']:g}, an assumption "
@@ -230,7 +239,7 @@ def markdown(table, figures: list, margins: dict | None = None) -> str:
              f"rcm-cosim {table.version}; scenarios: {', '.join(table.scenarios)} "
              "(their files hold every parameter).", ""]
     lines += _setup_md(table.setup) + _rows_md(table.rows)
-    lines += ["", "## The paper's claims on our numbers", ""] + _verdicts_md(table.verdicts)
+    lines += ["", "## The paper's claims on our numbers", ""] + _rule_md(table.verdicts) + _verdicts_md(table.verdicts)
     lines += [""] + _findings_md(table.findings, table.verdicts)
     lines += [f"Note: {table.note}", ""] + _failures_md(table.runs)
     for name, v in (table.variants or {}).items():
