@@ -225,7 +225,7 @@ def test_co_simulation_equals_fmi2(fmus2, fmus3, name):
     r2, r3 = simulate_fmu(str(fmus2[name]), **kw), simulate_fmu(str(fmus3[name]), **kw)
     assert len(r3) == len(r2) == 1001
     assert np.array_equal(r3["time"], r2["time"])
-    moving = "q[2]" if name == "LWR4plus" else names[0]
+    moving = "q[2]" if name in ("LWR4plus", "LWR4plusElastic") else names[0]  # the arms move their joints
     assert np.ptp(r2[moving]) > 1e-3  # a real motion is compared
     assert _max_rel_diff(r2, r3, names) <= 1e-12  # measured: 0 (bit-identical)
 
