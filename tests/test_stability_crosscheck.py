@@ -96,8 +96,11 @@ def test_scaled_weights_scale_every_static_gain():
 @pytest.mark.slow
 def test_cosimulated_gain_boundary_matches_the_simultaneous_margin():
     """A uniform gain increase on all loops: the coupled model's critical factor against the co-simulation's
-    (bisection; about 6-8 runs of 7 s at 1 ms)."""
-    b = cc.gain_boundary(sc.load("experiment-two-sine"))  # the rigid arm: 6.7 dB predicted, -0.6 % measured
+    (bisection; about 6-8 runs of 7 s at 1 ms). On the realistic arm (the packaged profile) with its sensor
+    noise and a seeded model mismatch on, as issue 11 asks: the prediction is not the plant's own twin."""
+    s = sc.replace(sc.load("experiment-two-sine"), **{"plant.mass_scale": 0.1, "plant.mismatch_seed": 1})
+    assert s.plant.profile == "lwr4plus" and s.plant.noise
+    b = cc.gain_boundary(s)
     assert b.agrees, (b.predicted_factor, b.cosim_bracket, [(r.factor, r.diverged, r.note) for r in b.runs])
     lo, hi = b.cosim_bracket
     assert not next(r for r in b.runs if r.factor == lo).diverged
