@@ -14,7 +14,9 @@ from rcm_cosim.reporting.table1 import experiment_figure, figure_name, markdown
 MARGINS = {"decoupled": {"k_tip": 20.0, "k_rcm": 20.0,
                          **{ch: {"critical_factor": 2.0, "gain_margin_db": 6.02} for ch in ("tip", "rcm", "both")}},
            "mpc": {"q": [1, 2, 3], "r": [1, 1, 1], "gain_margin_db": 7.0, "phase_margin_deg": 50.0,
-                   "worst_loop": "xy[2]"},
+                   "worst_loop": "xy[2]", "disk_gain_margin_db": 6.5, "disk_phase_margin_deg": 44.0,
+                   "simultaneous_gain_margin_db": 6.9, "simultaneous_phase_margin_deg": 48.0,
+                   "meets_requirement": False, "least_slack": "xy[0]"},
            "mpc_pivot": {"q": [4, 5, 6], "r": [1, 1, 1], "gain_margin_db": 8.0, "phase_margin_deg": 46.0,
                          "worst_loop": "xy[1]"}}
 
@@ -117,6 +119,9 @@ def test_markdown_has_the_variants_and_equal_gain_runs():
     assert "## Experiment one with the MPC's pivot command" in md and "p-z, p-s" in md
     assert "| k_rcm alone | 2.00 | 6.0 |" in md and "smallest phase margin 50.0 deg" in md
     assert "pivot command (q = [4, 5, 6]" in md
+    # the worst of the per-loop, disk and simultaneous margins, as the requirement reads them
+    assert "disk margins 6.5 dB / 44.0 deg, simultaneous 6.9 dB / 48.0 deg: misses 6 dB / 45 deg " \
+           "(least slack: xy[0])." in md
 
 
 def test_json_of_the_rows_is_strict():

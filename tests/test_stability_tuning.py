@@ -55,29 +55,32 @@ def arm():
     return servo.from_scenario(sc.load("experiment-one-zigzag"))
 
 
-PACKAGED_FAIL = pytest.mark.xfail(strict=True, reason=(
-    "issue 11 finding: with the requirement on the worst of the per-loop, disk and simultaneous margins "
-    "the packaged weights (tuned for per-loop GM/PM only) miss it (disk PM about 36 deg, simultaneous "
-    "GM 6.7 dB at 1 ms); the packaged scenarios are retuned outside this branch"))
-
-
-# every packaged scenario shares the start pose of experiment-one-zigzag; the check re-linearises
-# the arm if a scenario's start differs
-@PACKAGED_FAIL
-@pytest.mark.parametrize("name", sorted(sc.packaged()))
-def test_default_scenario_gains_pass_the_requirement(name, arm):
+def _packaged_arm(s, arm):
+    """The arm model of packaged scenario ``s``: its own plant profile (the realistic arm, issue 11) at its
+    start; every packaged scenario shares experiment-one-zigzag's, else the arm is linearised again."""
     from rcm_cosim.stability import servo
 
+    assert servo.arm_fmu_name(s) == "LWR4plusElastic", f"{s.name}: the packaged plant is the realistic arm"
+    q0 = servo.start_configuration(s)
+    return arm if max(abs(q0 - arm.joint.q0)) < 1e-9 else servo.from_scenario(s, q0=q0)
+
+
+@pytest.mark.parametrize("name", sorted(sc.packaged()))
+def test_default_scenario_gains_pass_the_requirement(name, arm):
+    """Issue 11: the packaged weights meet 6 dB / 45 deg on the worst of the per-loop, disk and simultaneous
+    margins, on the packaged (realistic) plant, at each scenario's own sample time (1 ms and 10 ms)."""
     s = sc.load(name)
     if s.controller.kind == "decoupled":
         pytest.skip("no MPC gains")
-    q0 = servo.start_configuration(s)
-    srv = arm if max(abs(q0 - arm.joint.q0)) < 1e-9 else servo.from_scenario(s, q0=q0)
-    c = tuning.check(models.mpc_params(s), srv, delay=s.controller.delay, pivot=models.pivot_of(s, q0))
-    bad = {f"{p}[{a}]": (round(m.gain_margin_db, 2), round(m.phase_margin_deg, 1))
+    srv = _packaged_arm(s, arm)
+    c = tuning.check(models.mpc_params(s), srv, delay=s.controller.delay, pivot=models.pivot_of(s, srv.joint.q0))
+    bad = {f"{p}[{a}]": (round(m.gain_margin_db, 2), round(m.phase_margin_deg, 1), round(m.disk_gain_margin_db, 2),
+                         round(m.disk_phase_margin_deg, 1))
            for (p, a), m in c.margins.items() if not m.passes()}
-    assert c.passes, f"{name}: q = {s.controller.mpc['q']}, r = {s.controller.mpc['r']}: failing loops {bad}"
-    assert all(math.isfinite(m.gain_margin_db) for m in c.margins.values())
+    sim = (round(c.simultaneous.gain_margin_db, 2), round(c.simultaneous.phase_margin_deg, 1))
+    assert c.passes, (f"{name}: q = {s.controller.mpc['q']}, r = {s.controller.mpc['r']}: failing loops {bad} "
+                      f"(GM, PM, disk GM, disk PM), simultaneous {sim}")
+    assert c.simultaneous is not None and all(math.isfinite(m.gain_margin_db) for m in c.margins.values())
 
 
 def test_tune_gamma_keeps_the_margins():
@@ -98,7 +101,6 @@ def test_tune_gamma_keeps_the_margins():
         assert ok.passes() and not over.passes()
 
 
-@PACKAGED_FAIL
 @pytest.mark.parametrize("name", [n for n in sorted(sc.packaged()) if sc.load(n).controller.kind == "mpc-fuzzy"])
 def test_default_fuzzy_gain_keeps_the_margins(name, arm):
     """The packaged fuzzy gains stay below the largest gain that keeps 6 dB / 45 deg (linear view)."""
@@ -113,7 +115,8 @@ def test_default_fuzzy_gain_keeps_the_margins(name, arm):
     ref = reference_of(s)
     fp = make_fuzzy_params(ref, s.controller.dt, s.controller.fuzzy)
     g = mpc.gains(models.mpc_params(s))
-    limit = tuning.tune_gamma(g, fp, arm, s.controller.delay, xi_norm2=sf.xi_norm2_along_path(fp, ref))
+    limit = tuning.tune_gamma(g, fp, _packaged_arm(s, arm), s.controller.delay,
+                              xi_norm2=sf.xi_norm2_along_path(fp, ref))
     assert np.all(np.asarray(fp.gamma) <= limit), f"{name}: gamma {fp.gamma} above {limit}"
 
 

@@ -290,24 +290,36 @@ def _pivot_md(pv) -> list:
     lines = ["## Experiment one with the MPC's pivot command", "",
              f"Scenarios {', '.join(pv['scenarios'])}: the virtual tool pivots about the RCM point and the "
              "MPC's angle channels act on the measured RCM error (rcm_cosim.blocks.mpc_fuzzy); its "
-             "weights are tuned for 6 dB / 45 deg like the paper command's. The decoupled rows are the "
+             "weights are tuned by the same procedure and requirement as the paper command's (6 dB / 45 deg on "
+             "the worst of the per-loop, disk and simultaneous margins). The decoupled rows are the "
              "main table's (over the same seeds).", ""]
     return lines + _rows_md(pv["rows"]) + [""] + _verdicts_md(pv["verdicts"]) + [""]
+
+
+def _worst_of(m) -> str:
+    """The disk and simultaneous margins of one controller's margins (if there) and the requirement's verdict."""
+    if "disk_gain_margin_db" not in m:
+        return "."
+    return (f"; disk margins {m['disk_gain_margin_db']:.1f} dB / {m['disk_phase_margin_deg']:.1f} deg, "
+            f"simultaneous {m['simultaneous_gain_margin_db']:.1f} dB / {m['simultaneous_phase_margin_deg']:.1f} deg: "
+            f"{'meets' if m['meets_requirement'] else 'misses'} 6 dB / 45 deg (least slack: {m['least_slack']}).")
 
 
 def _margins_md(mg) -> list:
     d, m = mg["decoupled"], mg["mpc"]
     lines = ["## Robustness of the two controllers of experiment one (linearised, delay and arm included)", "",
+             "Every packaged weight and gain is chosen by the same procedure (rcm_cosim.stability.tuning) for "
+             "the same requirement: 6 dB / 45 deg on the worst of the per-loop, disk and simultaneous margins.", "",
              f"MPC (q = {m['q']}, r = {m['r']}): smallest gain margin over its axis loops "
              f"{m['gain_margin_db']:.1f} dB, smallest phase margin {m['phase_margin_deg']:.1f} deg "
-             f"(loop {m['worst_loop']}); its weights were chosen for 6 dB / 45 deg.", ""]
+             f"(loop {m['worst_loop']}){_worst_of(m)}", ""]
     if "mpc_pivot" in mg:
         mp = mg["mpc_pivot"]
         lines += [f"MPC with the pivot command (q = {mp['q']}, r = {mp['r']}): smallest gain margin "
                   f"{mp['gain_margin_db']:.1f} dB, smallest phase margin {mp['phase_margin_deg']:.1f} deg "
-                  f"(loop {mp['worst_loop']}).", ""]
-    lines += [f"Decoupled baseline (k_tip = {d['k_tip']:g}, k_rcm = {d['k_rcm']:g} 1/s), gain margin of each "
-              "channel (factor on its gain at which the loop turns unstable):", "",
+                  f"(loop {mp['worst_loop']}){_worst_of(mp)}", ""]
+    lines += [f"Decoupled baseline (k_tip = {d['k_tip']:g}, k_rcm = {d['k_rcm']:g} 1/s){_worst_of(d)[:-1]}; "
+              "gain margin of each channel (factor on its gain at which the loop turns unstable):", "",
               "| gain scaled | critical factor | gain margin (dB) |", "|---|---|---|"]
     for ch, label in (("tip", "k_tip alone"), ("rcm", "k_rcm alone"), ("both", "k_tip and k_rcm together")):
         lines.append(f"| {label} | {d[ch]['critical_factor']:.2f} | {d[ch]['gain_margin_db']:.1f} |")
@@ -324,12 +336,12 @@ def _reading_md() -> list:
             "printed there. What separates them in the main table is then the gains and the geometry of "
             "the command. With the paper's command each plane's x, y|z and angle integrate on their own: a "
             "tip move first translates the tool until the angle loop catches up, which swings the proximal "
-            "joints and caps the gains the margins allow (the phase margin keeps the y gain below 20 1/s), "
+            "joints and caps the gains the margins allow, "
             "and unequal axis gains leave the tip and angle errors inconsistent with the RCM constraint. The "
             "decoupled law moves the tip with the RCM in its null space (a pivot) and feeds back the RCM "
             "distance itself. The MPC's pivot command does both within the per-plane MPC, and its "
-            "margin-tuned gains are higher; compare its table. The baseline's gains are the scenario's: the "
-            "robustness table gives their margins, which are not held to the MPC's requirement. The servo "
+            "margin-tuned gains are higher; compare its table. The baseline's gains are tuned by the MPC's "
+            "procedure for the same requirement (the robustness table gives their margins). The servo "
             "feedforward removes most of the joint servo's lag for both controllers (compare the variant "
             "without it); the paper's kinematic robot had no such lag. With it, the sine's errors are a few "
             "micrometres or less for both, two orders of magnitude below the paper's values, where details "
