@@ -96,7 +96,9 @@ def test_rcm_channel_limit_matches_the_cosimulation(setup):
     gains = DecoupledGains(**s.controller.decoupled)
     c = baseline.critical_factor(srv.joint, robot_mod.load(s.tool_length), srv.joint.q0, s.rcm_point, gains,
                                  s.controller.dt, s.controller.delay, "rcm")
-    assert 1.0 < c < 3.0  # the packaged gains are inside the limit, and it is near enough to test
+    # the packaged gains (tuned on the realistic arm: k_rcm = 7.4 1/s) are inside the ideal arm's limit, and
+    # it is near enough to test (about 3x)
+    assert 1.0 < c < 4.0
     assert _run(s, 0.8 * c * gains.k_rcm) < 0.1
     assert _run(s, 1.2 * c * gains.k_rcm) > 10.0
 
@@ -136,11 +138,26 @@ def test_decoupled_check_has_the_simultaneous_margin_of_both_gains(real):
                                     bool(s.controller.delay), "both")
     assert c.simultaneous.gain_increase == pytest.approx(both, rel=1e-3)  # two searches, the same limit
     assert set(c.margins) == set(baseline.CHANNEL_LABELS)
-    # the RCM channels broken alone: about the 2.5 dB of k_rcm alone; the packaged gains miss the requirement
+    # the RCM channels broken alone: about the gain margin of k_rcm alone
     assert min(c.margins[k].gain_margin_db for k in ("rcm_1", "rcm_2")) == pytest.approx(
         20 * math.log10(baseline.critical_factor(srv.joint, robot, srv.joint.q0, s.rcm_point, gains, s.controller.dt,
                                                  bool(s.controller.delay), "rcm")), abs=0.3)
-    assert not c.passes
+
+
+def test_packaged_gains_meet_the_requirement_on_the_packaged_plant():
+    """Issue 11: the packaged k_tip, k_rcm meet 6 dB / 45 deg on the worst of the per-channel, disk and
+    simultaneous margins on the packaged plant (the realistic arm), as the MPC's weights do."""
+    s = scenario.load("experiment-one-zigzag")
+    assert servo.arm_fmu_name(s) == "LWR4plusElastic"
+    srv = servo.from_scenario(s)
+    gains = DecoupledGains(**s.controller.decoupled)
+    maps = baseline.channel_maps(robot_mod.load(s.tool_length), srv.joint.q0, s.rcm_point, gains)
+    c = baseline.check(srv.joint, maps, gains, s.controller.dt, bool(s.controller.delay))
+    assert c.passes, (gains, c.worst, {k: (m.gain_margin_db, m.disk_phase_margin_deg) for k, m in c.margins.items()},
+                      c.simultaneous)
+    # at its limit: the tuning stopped both gains at a failure, so 25 % more on both fails
+    up = DecoupledGains(**{**s.controller.decoupled, "k_tip": 1.25 * gains.k_tip, "k_rcm": 1.25 * gains.k_rcm})
+    assert not baseline.check(srv.joint, maps, up, s.controller.dt, bool(s.controller.delay)).passes
 
 
 @pytest.mark.slow
