@@ -97,7 +97,9 @@ def test_fuzzy_reduces_the_paper_disturbance_on_a_kinematic_arm():
         _, _, log = kinematic_run(replace(s, **{"controller.kind": kind}), 6000, d)
         e = np.array([np.linalg.norm(p - dd) for _, p, _, dd, _ in log[2000:]])
         rms[kind] = np.sqrt(np.mean(e**2))
-    assert rms["mpc-fuzzy"] < 0.5 * rms["mpc"]
+    # about 0.8 at the packaged gamma (42, 96, 76) 1/s^2, tuned on the realistic arm for the worst-of margins
+    # (0.5 and below with the earlier, larger gamma)
+    assert rms["mpc-fuzzy"] < 0.9 * rms["mpc"]
 
 
 def test_pivot_command_tracks_and_keeps_the_tool_through_the_rcm_point(sine):

@@ -20,14 +20,20 @@ def test_the_packaged_weights_at_their_own_sample_time_get_no_hint(name):
     assert divergence_hint(sc.load(name)) is None
 
 
+# the 1 ms weights before issue 11's retune: unstable at 10 ms (the retuned 1 ms weights are stable there,
+# though they miss the requirement)
+EARLIER_1MS_Q = [3000.0, 1700.0, 7600.0]
+
+
 def test_the_1ms_weights_at_10ms_diverge_and_the_error_says_why(tmp_path, capsys):
-    s = sc.replace(sc.load("experiment-two-sine"), **{"controller.dt": 0.01, "plant.profile": "ideal"})
+    s = sc.replace(sc.load("experiment-two-sine"), **{"controller.dt": 0.01, "plant.profile": "ideal",
+                                                      "controller.mpc.q": EARLIER_1MS_Q})
     hint = divergence_hint(s)
     assert "controller.dt = 0.01 s" in hint and "q = [3000, 1700, 7600]" in hint
     assert "outside the unit circle" in hint and "experiment-two-sine-10ms" in hint and "rcm-cosim analyse" in hint
     # the oracle: the co-simulation itself fails (the motion grows until the plane projection breaks)
     assert main(["run", "experiment-two-sine", "--set", "controller.dt=0.01", "--set", "plant.profile=ideal",
-                 "--stop-time", "3.5", "--quiet",
+                 "--set", "controller.mpc.q=[3000.0, 1700.0, 7600.0]", "--stop-time", "3.5", "--quiet",
                  "--out", str(tmp_path / "div")]) == 2
     err = capsys.readouterr().err
     assert "failed at t = " in err and "hint: the controller loop is unstable at controller.dt = 0.01 s" in err

@@ -27,7 +27,7 @@ EXAMPLES = {
         "rcm-cosim run experiment-two-sine --stop-time 1 --out out/quick",
         "rcm-cosim run experiment-two-sine-10ms --out out/10ms   # controller at 10 ms, weights tuned for it",
         "rcm-cosim run experiment-two-sine --set controller.servo_feedforward=false --out out/no-ff",
-        "rcm-cosim run experiment-one-zigzag --set 'controller.mpc.q=[2000.0, 1700.0, 7600.0]' --out out/q",
+        "rcm-cosim run experiment-one-zigzag --set 'controller.mpc.q=[1000.0, 780.0, 2100.0]' --out out/q",
         "rcm-cosim run experiment-two-sine --stop-time 1 --replay --out out/replay",
         "rcm-cosim run experiment-one-sine --set plant.profile=ideal --out out/ideal   # the rigid twin",
         "rcm-cosim run fmus/LWR4plus.fmu --stop-time 0.5 --out out/lwr   # any FMU (see build-fmus)",
