@@ -4,6 +4,12 @@ own loop, independent of the FMUs."""
 import numpy as np
 import pytest
 
+from mpc_fuzzy_oracle import replay
+from rcm_cosim import scenario as scenario_mod
+from rcm_cosim.app import closedloop
+from rcm_cosim.blocks.mpc_fuzzy import MPCFuzzyController
+from rcm_cosim.native.controller import ControllerError
+
 from rcm_cosim.model import geometry, robot as robot_mod
 from rcm_cosim.app.closedloop import make_controller, reference_of, start_configuration
 from rcm_cosim.cosim.block import pack
@@ -118,3 +124,69 @@ def test_pivot_command_tracks_and_keeps_the_tool_through_the_rcm_point(sine):
 def test_unknown_command_is_refused(sine):
     with pytest.raises(Exception, match="controller.mpc.command"):
         kinematic_run(replace(sine, **{"controller.mpc.command": "lever"}), 1)
+
+
+def recorded_run(monkeypatch, name, stop, **over):
+    """Run a packaged scenario's closed loop with the compiled block and record every sample's inputs and
+    outputs: (block, [(t, u, y)])."""
+    s = scenario_mod.replace(scenario_mod.load(name), **{"run.stop_time": stop, **over})
+    samples, blocks = [], set()
+    compute_array = MPCFuzzyController.compute_array
+
+    def spy(self, t, u):
+        y = compute_array(self, t, u)
+        blocks.add(self)
+        samples.append((t, np.array(u, dtype=float), y.copy()))
+        return y
+
+    monkeypatch.setattr(MPCFuzzyController, "compute_array", spy)
+    closedloop.simulate(s, progress=False)
+    assert len(blocks) == 1 and len(samples) == round(stop / s.controller.dt) + 1
+    return blocks.pop(), samples
+
+
+@pytest.mark.parametrize("name,over", [
+    ("experiment-two-sine", {}),  # fuzzy, paper disturbance, realistic arm (pose from q), servo feedforward
+    ("experiment-two-sine", {"controller.kind": "mpc"}),
+    ("experiment-one-zigzag", {}),
+    ("experiment-one-pivot-zigzag", {}),
+    ("breathing", {}),  # tissue and trocar motion
+    ("experiment-one-sine", {"plant.profile": "ideal", "controller.delay": True}),  # the FMU's tool pose
+    ("experiment-one-sine", {"controller.mpc.v_max": 0.004, "controller.mpc.w_max": 0.05}),  # bounded QP
+    ("experiment-one-sine", {"controller.servo_feedforward": False, "controller.mpc.feedforward": False}),
+], ids=["two-sine-fuzzy", "two-sine-mpc", "zigzag", "pivot-zigzag", "breathing", "ideal-delay", "bounded",
+        "no-feedforward"])
+def test_compiled_block_agrees_with_the_numpy_oracle(monkeypatch, name, over):
+    """0.5 s of closed loop: every sample's q_ref and qd_ref from the compiled core equal the numpy
+    oracle's, fed the same inputs, to 1e-9."""
+    block, samples = recorded_run(monkeypatch, name, 0.5, **over)
+    assert replay(block, samples) < 1e-9
+
+
+def test_compiled_block_agrees_with_the_oracle_over_a_whole_table1_case(monkeypatch):
+    """The issue's criterion over a whole Table 1 case: experiment-one-zigzag to its stop time (11 000
+    samples; about 15 s, so not marked slow)."""
+    s = scenario_mod.load("experiment-one-zigzag")
+    block, samples = recorded_run(monkeypatch, "experiment-one-zigzag", s.stop_time)
+    assert replay(block, samples) < 1e-9
+
+
+def test_compute_wraps_compute_array(sine):
+    robot = robot_mod.load(sine.tool_length)
+    q = start_configuration(sine, robot)
+    a, b = make_controller(sine, robot, q), make_controller(sine, robot, q)
+    inputs = pack("q", q)  # the realistic arm: the block measures the tool from q
+    y = a.compute(0.0, inputs)
+    assert list(y) == list(a.output_names)
+    assert np.array_equal(np.array(list(y.values())), b.compute_array(0.0, np.array(list(inputs.values()))))
+
+
+def test_nan_input_is_named_with_its_time(sine):
+    robot = robot_mod.load(sine.tool_length)
+    q = start_configuration(sine, robot)
+    block = make_controller(sine, robot, q)
+    inputs = pack("q", q)
+    block.step(0.0, inputs)
+    inputs["q[3]"] = float("nan")
+    with pytest.raises(ControllerError, match=r"input q\[3\] = nan at t = 0.001 s is not finite"):
+        block.step(0.001, inputs)

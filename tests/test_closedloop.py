@@ -7,6 +7,7 @@ import fmpy
 import numpy as np
 import pytest
 
+from rcm_cosim.errors import RcmCosimError
 from rcm_cosim.app import closedloop
 from rcm_cosim import scenario
 from rcm_cosim.blocks.mpc_fuzzy import MPCFuzzyController
@@ -163,29 +164,30 @@ def test_bounded_mpc_respects_its_velocity_bounds():
 
 
 def test_projection_error_inside_the_controller_is_a_cosim_error_naming_block_and_time(monkeypatch):
-    """IKError and ProjectionError are project errors (RcmCosimError); raised by the controller during a run,
-    the master still reports them as a CosimError with the block, the call and the time."""
-    from rcm_cosim.model import geometry
-    from rcm_cosim.model.geometry import ProjectionError
+    """A failure of the compiled controller core (here its plane projection, fed a tool axis along -x once
+    the tip has moved 0.1 mm along the path) is a project error (RcmCosimError); raised during a run, the
+    master reports it as a CosimError with the block, the call and the time."""
+    from rcm_cosim.native import controller as native
 
-    plane_states = geometry.plane_states
+    step = native.Core.step
 
-    def failing(p_tip, u_tool, *args, **kwargs):
-        if p_tip[0] > 0.4351:  # the tip has moved 0.1 mm along the path
-            raise ProjectionError("tool axis too close to perpendicular to x (test)")
-        return plane_states(p_tip, u_tool, *args, **kwargs)
+    def flipped(self, t, u):
+        if u[7] > 0.4351:  # p_tip[1]: the ideal arm's inputs are q, p_tip, u_tool
+            u = np.array(u, dtype=float)
+            u[10:13] = (-1.0, 0.0, 0.0)
+        return step(self, t, u)
 
-    monkeypatch.setattr(geometry, "plane_states", failing)
+    monkeypatch.setattr(native.Core, "step", flipped)
     with pytest.raises(CosimError) as err:
         closedloop.simulate(short("experiment-one-sine", 2.0), progress=False)
     e = err.value
     assert e.component == "ctrl" and e.time is not None and e.time > 0.5  # after the 0.5 s hold
-    assert "block 'ctrl'" in str(e) and "ProjectionError: tool axis too close" in str(e)
+    assert "block 'ctrl' (geometry)" in str(e) and "has u_x = -1 < ux_min = 0.1" in str(e)
     causes = []
     while e is not None:
         causes.append(e)
         e = e.__cause__
-    assert isinstance(causes[-1], ProjectionError)
+    assert isinstance(causes[-1], native.ControllerError) and isinstance(causes[-1], RcmCosimError)
 
 
 # -- one quantity, one place: the FMU start values the closed loop sets ------------------------------

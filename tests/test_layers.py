@@ -25,6 +25,7 @@ LAYERS = (
     ("laws",),
     ("cosim",),
     ("plants",),
+    ("native",),
     ("blocks",),
     ("scenario",),
     ("app",),

@@ -13,10 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from rcm_cosim.laws import feedforward as ff
-from rcm_cosim.cosim.block import DiscreteBlock, pack, vector
+from rcm_cosim.cosim.block import DiscreteBlock, pack, unpack, vector
 from rcm_cosim.laws.decoupled import DecoupledGains, decoupled_qd
 from rcm_cosim.blocks.reference import Reference
-from rcm_cosim.blocks.mpc_fuzzy import _unpack3
 
 
 class DecoupledController(DiscreteBlock):
@@ -68,8 +67,8 @@ class DecoupledController(DiscreteBlock):
         if self._q_ref is None:
             self._q_ref = q.copy() if self.q_start is None else self.q_start.copy()
         if self.moving:
-            d_tissue, v_tissue = _unpack3(inputs, "d_tissue"), _unpack3(inputs, "v_tissue")
-            p_rcm, v_rcm = self.reference.rcm(_unpack3(inputs, "d_trocar")), _unpack3(inputs, "v_trocar")
+            d_tissue, v_tissue = unpack(inputs, "d_tissue", 3), unpack(inputs, "v_tissue", 3)
+            p_rcm, v_rcm = self.reference.rcm(unpack(inputs, "d_trocar", 3)), unpack(inputs, "v_trocar", 3)
         else:
             d_tissue = v_tissue = v_rcm = None
             p_rcm = self.reference.rcm()
