@@ -3,8 +3,12 @@
 Measured in one run on the packaged experiment-two-sine set-up (start configuration, weights, fuzzy
 ranges): the fuzzy basis of one axis and a 3-axis compensator step (3 and 5 sets per input), the per-plane
 MPC law (closed form, bounded QP with no bound active and with bounds active), the IK update and its
-differential map, the servo feedforward, and a whole sample of each controller block. Each figure is the
-best of 3 repetitions; printed in microseconds and as a fraction of a 1 ms sample.
+differential map, the servo feedforward (these parts are the numpy implementations, which the MPC block now
+runs only as the tests' oracle), a whole sample of each controller block, and the MPC blocks' samples
+compiled against numpy: the inputs of every sample of one 0.5 s closed-loop run recorded once, then fed to
+the compiled block (``compute_array``, and ``compute`` with its mapping) and to the numpy oracle
+(tests/mpc_fuzzy_oracle.py), side by side. Each figure is the best of 3 repetitions; printed in
+microseconds and as a fraction of a 1 ms sample.
 
 Usage::
 
@@ -16,7 +20,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -30,6 +36,9 @@ from rcm_cosim.cosim.block import pack
 from rcm_cosim.stability.models import mpc_params
 
 SAMPLE = 1e-3  # s
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the numpy oracle lives with the tests
+from mpc_fuzzy_oracle import oracle_of  # noqa: E402
+from rcm_cosim.blocks.mpc_fuzzy import MPCFuzzyController  # noqa: E402
 
 
 def best_of(fn, calls: int, repeats: int = 3) -> float:
@@ -94,10 +103,56 @@ def main(argv=None) -> None:
         results[f"whole sample of the {kind} block"] = best_of(
             lambda k: blk.step(k * blk.dt, meas), max(n // 4, 10), repeats=1)
 
+    results.update(compiled_against_numpy(s))
     width = max(map(len, results))
     print(f"controller parts on {s.name}, best of 3 (the block samples: one pass of {max(n // 4, 10)} samples)")
     for name, sec in results.items():
         print(f"{name:<{width}}  {sec * 1e6:8.1f} us  {sec / SAMPLE:6.3f} of a 1 ms sample")
+
+
+def recorded_samples(s):
+    """The MPC block of a short closed-loop run of ``s`` and the (t, u) of its every sample."""
+    samples, blocks = [], []
+    compute_array = MPCFuzzyController.compute_array
+
+    def spy(self, t, u):
+        blocks.append(self)
+        samples.append((t, np.array(u, dtype=float)))
+        return compute_array(self, t, u)
+
+    MPCFuzzyController.compute_array = spy
+    try:
+        closedloop.simulate(scenario.replace(s, **{"run.stop_time": 0.5}), progress=False)
+    finally:
+        MPCFuzzyController.compute_array = compute_array
+    return blocks[0], samples
+
+
+def compiled_against_numpy(s) -> dict:
+    """Cost per sample of the compiled MPC blocks and of the numpy oracle over the same recorded inputs (s)."""
+    out = {}
+    for kind in ("mpc-fuzzy", "mpc"):
+        block, samples = recorded_samples(scenario.replace(s, **{"controller.kind": kind}))
+        oracle = oracle_of(block)
+        maps = [dict(zip(block.input_names, u)) for _, u in samples]
+        runs = {"compiled, compute_array": lambda k: block.compute_array(*samples[k % len(samples)]),
+                "compiled, compute (mapping)": lambda k: block.compute(samples[k % len(samples)][0],
+                                                                       maps[k % len(samples)]),
+                "numpy oracle": lambda k: oracle.compute_array(*samples[k % len(samples)])}
+        for label, fn in runs.items():
+            best = math.inf
+            for _ in range(3):  # each pass replays the run from its start
+                block.reset()
+                oracle.reset()
+                t0 = time.perf_counter()
+                for k in range(len(samples)):
+                    fn(k)
+                best = min(best, (time.perf_counter() - t0) / len(samples))
+            out[f"{kind} sample over a recorded run, {label}"] = best
+        ratio = out[f"{kind} sample over a recorded run, numpy oracle"] / out[
+            f"{kind} sample over a recorded run, compiled, compute_array"]
+        print(f"{kind}: numpy oracle / compiled compute_array = {ratio:.1f} ({len(samples)} samples)")
+    return out
 
 
 if __name__ == "__main__":
