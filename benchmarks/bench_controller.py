@@ -3,11 +3,11 @@
 Measured in one run on the packaged experiment-two-sine set-up (start configuration, weights, fuzzy
 ranges): the fuzzy basis of one axis and a 3-axis compensator step (3 and 5 sets per input), the per-plane
 MPC law (closed form, bounded QP with no bound active and with bounds active), the IK update and its
-differential map, the servo feedforward (these parts are the numpy implementations, which the MPC block now
-runs only as the tests' oracle), a whole sample of each controller block, and the MPC blocks' samples
+differential map, the servo feedforward (these parts are the numpy implementations, which the blocks now
+run only as the tests' oracles), a whole sample of each controller block, and the blocks' samples
 compiled against numpy: the inputs of every sample of one 0.5 s closed-loop run recorded once, then fed to
 the compiled block (``compute_array``, and ``compute`` with its mapping) and to the numpy oracle
-(tests/mpc_fuzzy_oracle.py), side by side. Each figure is the best of 3 repetitions; printed in
+(tests/mpc_fuzzy_oracle.py, tests/decoupled_oracle.py), side by side. Each figure is the best of 3 repetitions; printed in
 microseconds and as a fraction of a 1 ms sample.
 
 Usage::
@@ -37,8 +37,16 @@ from rcm_cosim.stability.models import mpc_params
 
 SAMPLE = 1e-3  # s
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the numpy oracle lives with the tests
-from mpc_fuzzy_oracle import oracle_of  # noqa: E402
+import decoupled_oracle  # noqa: E402
+import mpc_fuzzy_oracle  # noqa: E402
+from rcm_cosim.blocks.decoupled import DecoupledController  # noqa: E402
 from rcm_cosim.blocks.mpc_fuzzy import MPCFuzzyController  # noqa: E402
+
+#: block class, numpy oracle and recorded scenario of each controller kind (the decoupled block has no input
+#: for experiment two's disturbance: experiment one's path)
+KINDS = {"mpc-fuzzy": (MPCFuzzyController, mpc_fuzzy_oracle.oracle_of, "experiment-two-sine"),
+         "mpc": (MPCFuzzyController, mpc_fuzzy_oracle.oracle_of, "experiment-two-sine"),
+         "decoupled": (DecoupledController, decoupled_oracle.oracle_of, "experiment-one-sine")}
 
 
 def best_of(fn, calls: int, repeats: int = 3) -> float:
@@ -103,36 +111,37 @@ def main(argv=None) -> None:
         results[f"whole sample of the {kind} block"] = best_of(
             lambda k: blk.step(k * blk.dt, meas), max(n // 4, 10), repeats=1)
 
-    results.update(compiled_against_numpy(s))
+    results.update(compiled_against_numpy())
     width = max(map(len, results))
     print(f"controller parts on {s.name}, best of 3 (the block samples: one pass of {max(n // 4, 10)} samples)")
     for name, sec in results.items():
         print(f"{name:<{width}}  {sec * 1e6:8.1f} us  {sec / SAMPLE:6.3f} of a 1 ms sample")
 
 
-def recorded_samples(s):
-    """The MPC block of a short closed-loop run of ``s`` and the (t, u) of its every sample."""
+def recorded_samples(s, cls):
+    """The controller block (of class ``cls``) of a short closed-loop run of ``s`` and the (t, u) of its every
+    sample."""
     samples, blocks = [], []
-    compute_array = MPCFuzzyController.compute_array
+    compute_array = cls.compute_array
 
     def spy(self, t, u):
         blocks.append(self)
         samples.append((t, np.array(u, dtype=float)))
         return compute_array(self, t, u)
 
-    MPCFuzzyController.compute_array = spy
+    cls.compute_array = spy
     try:
         closedloop.simulate(scenario.replace(s, **{"run.stop_time": 0.5}), progress=False)
     finally:
-        MPCFuzzyController.compute_array = compute_array
+        cls.compute_array = compute_array
     return blocks[0], samples
 
 
-def compiled_against_numpy(s) -> dict:
-    """Cost per sample of the compiled MPC blocks and of the numpy oracle over the same recorded inputs (s)."""
+def compiled_against_numpy() -> dict:
+    """Cost per sample of the compiled blocks and of their numpy oracles over the same recorded inputs (s)."""
     out = {}
-    for kind in ("mpc-fuzzy", "mpc"):
-        block, samples = recorded_samples(scenario.replace(s, **{"controller.kind": kind}))
+    for kind, (cls, oracle_of, name) in KINDS.items():
+        block, samples = recorded_samples(scenario.replace(scenario.load(name), **{"controller.kind": kind}), cls)
         oracle = oracle_of(block)
         maps = [dict(zip(block.input_names, u)) for _, u in samples]
         runs = {"compiled, compute_array": lambda k: block.compute_array(*samples[k % len(samples)]),

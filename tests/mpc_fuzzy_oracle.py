@@ -190,13 +190,3 @@ def oracle_of(block: MPCFuzzyController) -> NumpyMPCFuzzyController:
         q_start=block.q_start, delay=block.delay, moving=block.moving, disturbed=block.disturbed,
         feedforward=block.feedforward, servo=block.servo, command=block.command, pose_from_q=block.pose_from_q)
 
-
-def replay(block: MPCFuzzyController, samples) -> float:
-    """Feed the recorded samples ``[(t, u, y)]`` of ``block`` to its oracle; the largest difference of
-    q_ref and qd_ref (rad, rad/s) over every sample."""
-    oracle = oracle_of(block)
-    worst = 0.0
-    for t, u, y in samples:
-        y_np = oracle.compute_array(t, u)
-        worst = max(worst, float(np.max(np.abs(y_np[:14] - y[:14]))))
-    return worst

@@ -4,9 +4,9 @@ own loop, independent of the FMUs."""
 import numpy as np
 import pytest
 
-from mpc_fuzzy_oracle import replay
+from mpc_fuzzy_oracle import oracle_of
+from oracle_runs import recorded_run, replay
 from rcm_cosim import scenario as scenario_mod
-from rcm_cosim.app import closedloop
 from rcm_cosim.blocks.mpc_fuzzy import MPCFuzzyController
 from rcm_cosim.native.controller import ControllerError
 
@@ -126,25 +126,6 @@ def test_unknown_command_is_refused(sine):
         kinematic_run(replace(sine, **{"controller.mpc.command": "lever"}), 1)
 
 
-def recorded_run(monkeypatch, name, stop, **over):
-    """Run a packaged scenario's closed loop with the compiled block and record every sample's inputs and
-    outputs: (block, [(t, u, y)])."""
-    s = scenario_mod.replace(scenario_mod.load(name), **{"run.stop_time": stop, **over})
-    samples, blocks = [], set()
-    compute_array = MPCFuzzyController.compute_array
-
-    def spy(self, t, u):
-        y = compute_array(self, t, u)
-        blocks.add(self)
-        samples.append((t, np.array(u, dtype=float), y.copy()))
-        return y
-
-    monkeypatch.setattr(MPCFuzzyController, "compute_array", spy)
-    closedloop.simulate(s, progress=False)
-    assert len(blocks) == 1 and len(samples) == round(stop / s.controller.dt) + 1
-    return blocks.pop(), samples
-
-
 @pytest.mark.parametrize("name,over", [
     ("experiment-two-sine", {}),  # fuzzy, paper disturbance, realistic arm (pose from q), servo feedforward
     ("experiment-two-sine", {"controller.kind": "mpc"}),
@@ -159,16 +140,16 @@ def recorded_run(monkeypatch, name, stop, **over):
 def test_compiled_block_agrees_with_the_numpy_oracle(monkeypatch, name, over):
     """0.5 s of closed loop: every sample's q_ref and qd_ref from the compiled core equal the numpy
     oracle's, fed the same inputs, to 1e-9."""
-    block, samples = recorded_run(monkeypatch, name, 0.5, **over)
-    assert replay(block, samples) < 1e-9
+    block, samples = recorded_run(monkeypatch, MPCFuzzyController, name, 0.5, **over)
+    assert replay(oracle_of(block), samples) < 1e-9
 
 
 def test_compiled_block_agrees_with_the_oracle_over_a_whole_table1_case(monkeypatch):
     """The issue's criterion over a whole Table 1 case: experiment-one-zigzag to its stop time (11 000
     samples; about 15 s, so not marked slow)."""
     s = scenario_mod.load("experiment-one-zigzag")
-    block, samples = recorded_run(monkeypatch, "experiment-one-zigzag", s.stop_time)
-    assert replay(block, samples) < 1e-9
+    block, samples = recorded_run(monkeypatch, MPCFuzzyController, "experiment-one-zigzag", s.stop_time)
+    assert replay(oracle_of(block), samples) < 1e-9
 
 
 def test_compute_wraps_compute_array(sine):

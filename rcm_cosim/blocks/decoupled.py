@@ -6,16 +6,19 @@ joint position reference: q_ref(k+1) = q_ref(k) + T qd(k), qd_ref = qd. The inte
 block's virtual-tool command, so both controllers see the arm's servo the same way. With a servo model,
 q_ref is offset by the servo feedforward of the desired path's joint motion (rcm_cosim.laws.feedforward), the
 same function the MPC block uses.
+
+Every sample runs in the compiled controller core (rcm_cosim/native/sources/ctrl.c, the same library as the
+MPC block's); the numpy implementation is kept only as the tests' oracle (tests/decoupled_oracle.py).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from rcm_cosim.laws import feedforward as ff
-from rcm_cosim.cosim.block import DiscreteBlock, pack, unpack, vector
-from rcm_cosim.laws.decoupled import DecoupledGains, decoupled_qd
+from rcm_cosim.cosim.block import DiscreteBlock, pack, vector
+from rcm_cosim.laws.decoupled import DecoupledGains
 from rcm_cosim.blocks.reference import Reference
+from rcm_cosim.native import controller as native
 
 
 class DecoupledController(DiscreteBlock):
@@ -47,37 +50,30 @@ class DecoupledController(DiscreteBlock):
                            **vector("d_trocar", 3, "m"), **vector("v_trocar", 3, "m/s")})
         outputs = {**vector("q_ref", 7, "rad"), **vector("qd_ref", 7, "rad/s")}
         super().__init__(name, dt, inputs, outputs, delay=delay)
-        self.robot, self.data = robot, robot.new_data()
+        self.robot = robot
         self.reference, self.gains, self.moving = reference, gains, moving
         self.q_start = None if q_start is None else np.asarray(q_start, dtype=float)
         self.servo = servo
+        native.check_robot(robot)
+        self.core = native.Core(native.make_decoupled_params(robot, reference, dt, gains, self.q_start, moving,
+                                                             servo), name)
         self.reset()
 
     def reset(self):
         super().reset()
-        self._q_ref = None
+        self.core.reset()
 
     def initial_outputs(self, t, inputs):
         # the start configuration (the measured angles only without one: they may carry sensor noise)
         q = self.q_start if self.q_start is not None else np.array([inputs[f"q[{i}]"] for i in range(1, 8)])
         return {**pack("q_ref", q), **pack("qd_ref", np.zeros(7))}
 
+    def compute_array(self, t, u):
+        """One sample in the compiled core: inputs in ``input_names`` order -> q_ref, qd_ref (a buffer the
+        block reuses: copy what you keep)."""
+        return self.core.step(t, u)
+
     def compute(self, t, inputs):
-        q = np.array([inputs[f"q[{i}]"] for i in range(1, 8)])
-        if self._q_ref is None:
-            self._q_ref = q.copy() if self.q_start is None else self.q_start.copy()
-        if self.moving:
-            d_tissue, v_tissue = unpack(inputs, "d_tissue", 3), unpack(inputs, "v_tissue", 3)
-            p_rcm, v_rcm = self.reference.rcm(unpack(inputs, "d_trocar", 3)), unpack(inputs, "v_trocar", 3)
-        else:
-            d_tissue = v_tissue = v_rcm = None
-            p_rcm = self.reference.rcm()
-        p_des, v_des = self.reference.tip(t, d_tissue, v_tissue)
-        qd = decoupled_qd(self.robot, self.data, q, p_des, v_des, p_rcm, self.gains, v_rcm)
-        self._q_ref = np.clip(self._q_ref + self.dt * qd, self.robot.q_min, self.robot.q_max)
-        q_out = self._q_ref
-        if self.servo is not None:
-            tips, vels = self.reference.tip(t + self.dt * np.arange(2), d_tissue, v_tissue)
-            q_out = q_out + ff.path_offset(self.robot, self.data, self._q_ref, tips, vels, p_rcm,
-                                           np.zeros(3) if v_rcm is None else v_rcm, self.dt, self.servo)
-        return {**pack("q_ref", q_out), **pack("qd_ref", qd)}
+        """One sample, through :meth:`compute_array`."""
+        u = np.array([inputs[n] for n in self.input_names], dtype=float)
+        return dict(zip(self.output_names, self.compute_array(t, u).tolist()))

@@ -40,7 +40,7 @@ class CtrlParams(ctypes.Structure):
 
     _fields_ = [(n, ctypes.c_int) for n in ("traj_kind", "p", "M", "fuzzy", "n_sets", "servo", "moving",
                                             "disturbed", "feedforward", "pivot", "pose_from_q", "has_q_start",
-                                            "bounded")] + [
+                                            "bounded", "law", "limit_speed")] + [
         ("origin", _D * 3), ("length", _D), ("amplitude", _D), ("cycles", _D), ("duration", _D), ("hold", _D),
         ("rcm", _D * 3), ("ux_min", _D), ("tool_length", _D), ("q_min", _D * 7), ("q_max", _D * 7),
         ("qd_max", _D * 7), ("dt", _D), ("K_w", _D * (9 * MAX_P)), ("K_x", _D * 9), ("K_v", _D * (9 * MAX_M)),
@@ -50,6 +50,7 @@ class CtrlParams(ctypes.Structure):
         ("P", _D * 2), ("gain_cap", _D), ("loop_gain", _D),
         ("damping", _D), ("sigma_min", _D), ("k_null", _D), ("axis_scale", _D), ("grad_cap", _D),
         ("servo_K", _D * 7), ("viscous", _D * 7), ("q_start", _D * 7),
+        ("k_tip", _D), ("k_rcm", _D), ("dec_k_null", _D), ("dec_damping", _D), ("dec_sigma_min", _D),
     ]
 
 
@@ -68,7 +69,7 @@ def library() -> ctypes.CDLL:
     vp, ip, cp = ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p
     sigs = {
         "ctrl_model_size": ([], ip), "ctrl_data_size": ([], ip), "ctrl_params_size": ([], ip),
-        "ctrl_model_init": ([vp, vp, cp], ip), "ctrl_n_inputs": ([vp], ip), "ctrl_reset": ([vp, vp], None),
+        "ctrl_model_init": ([vp, vp, cp], ip), "ctrl_n_inputs": ([vp], ip), "ctrl_n_outputs": ([vp], ip), "ctrl_reset": ([vp, vp], None),
         "ctrl_step": ([vp, vp, _D, _P, _P], ip), "ctrl_message": ([vp], cp),
         "ctrl_guard_count": ([vp, ip], ctypes.c_long), "ctrl_theta": ([vp, ip, _P], None),
         "ctrl_path": ([vp, _D, _P, _P], None), "ctrl_plane_states": ([_P, _P, _D, _P, cp], ip),
@@ -79,6 +80,7 @@ def library() -> ctypes.CDLL:
         "ctrl_fuzzy_basis": ([vp, ip, _P, _P], None), "ctrl_tool": ([vp, _P, _P, _P], None),
         "ctrl_ik_track": ([vp, _P, _P, _P, _P, cp], ip), "ctrl_differential_qd": ([vp, _P, _P, _P, _P, cp], ip),
         "ctrl_path_offset": ([vp, _P, _P, _P, _P, _P, _P, cp], ip),
+        "ctrl_decoupled_qd": ([vp, _P, _P, _P, _P, _P, _P, cp], ip),
     }
     for name, (args, res) in sigs.items():
         fn = getattr(lib, name)
@@ -102,20 +104,11 @@ def make_params(robot, reference, gains, fuzzy_params=None, ik_params=ik.DEFAULT
     if mp.p > MAX_P or mp.M > MAX_M:
         raise ControllerError(f"MPC horizons p = {mp.p}, M = {mp.M}: the compiled core takes p <= {MAX_P}, "
                               f"M <= {MAX_M}")
-    c = CtrlParams()
-    traj = reference.trajectory
-    c.traj_kind, c.p, c.M = KINDS.index(traj.kind), mp.p, mp.M
+    c = _common(robot, reference, mp.dt, ik_params, q_start, servo)
+    c.p, c.M = mp.p, mp.M
     c.moving, c.disturbed, c.feedforward = int(moving), int(disturbed), int(feedforward)
     c.pivot, c.pose_from_q = int(pivot), int(pose_from_q)
     c.bounded = int(mp.v_max is not None or mp.w_max is not None)
-    _fill(c.origin, traj.origin)
-    c.length, c.amplitude, c.cycles, c.duration, c.hold = (traj.length, traj.amplitude, traj.cycles,
-                                                           traj.duration, traj.hold)
-    _fill(c.rcm, reference.rcm())
-    c.ux_min, c.tool_length, c.dt = geometry.UX_MIN, robot.tool_length, mp.dt
-    _fill(c.q_min, robot.q_min)
-    _fill(c.q_max, robot.q_max)
-    _fill(c.qd_max, robot.qd_max)
     _fill(c.K_w, gains.K_w)
     _fill(c.K_x, gains.K_x)
     _fill(c.K_v, gains.K_v)
@@ -124,6 +117,32 @@ def make_params(robot, reference, gains, fuzzy_params=None, ik_params=ik.DEFAULT
         _fill(getattr(c, name), value)
     if fuzzy_params is not None:
         _fuzzy(c, fuzzy_params)
+    return c
+
+
+def make_decoupled_params(robot, reference, dt, gains, q_start=None, moving=False, servo=None) -> CtrlParams:
+    """The C parameters of the decoupled baseline (arguments as
+    :class:`rcm_cosim.blocks.decoupled.DecoupledController`'s; its servo feedforward uses ``ik.DEFAULT``)."""
+    c = _common(robot, reference, dt, ik.DEFAULT, q_start, servo)
+    c.law, c.p, c.M, c.moving, c.pose_from_q = 1, 1, 1, int(moving), 1
+    c.k_tip, c.k_rcm, c.dec_k_null = gains.k_tip, gains.k_rcm, gains.k_null
+    c.dec_damping, c.dec_sigma_min, c.limit_speed = gains.damping, gains.sigma_min, int(gains.limit_speed)
+    return c
+
+
+def _common(robot, reference, dt, ik_params, q_start, servo) -> CtrlParams:
+    """The parameters both laws share: path, RCM point, arm, IK settings, servo model, start."""
+    c = CtrlParams()
+    traj = reference.trajectory
+    c.traj_kind = KINDS.index(traj.kind)
+    _fill(c.origin, traj.origin)
+    c.length, c.amplitude, c.cycles, c.duration, c.hold = (traj.length, traj.amplitude, traj.cycles,
+                                                           traj.duration, traj.hold)
+    _fill(c.rcm, reference.rcm())
+    c.ux_min, c.tool_length, c.dt = geometry.UX_MIN, robot.tool_length, dt
+    _fill(c.q_min, robot.q_min)
+    _fill(c.q_max, robot.q_max)
+    _fill(c.qd_max, robot.qd_max)
     c.damping, c.sigma_min, c.k_null, c.grad_cap = (ik_params.damping, ik_params.sigma_min, ik_params.k_null,
                                                     ik_params.grad_cap)
     c.axis_scale = robot.tool_length if ik_params.axis_scale is None else ik_params.axis_scale
@@ -190,6 +209,7 @@ class Model:
             raise ControllerError(f"controller parameters: {msg.value.decode()}")
         self.params = params
         self.n_inputs = lib.ctrl_n_inputs(self._buf)
+        self.n_outputs = lib.ctrl_n_outputs(self._buf)
 
     @property
     def ptr(self):
@@ -212,7 +232,11 @@ class Core:
         self.model = Model(params)
         self.name = name
         self._data = ctypes.create_string_buffer(self.lib.ctrl_data_size())
-        self.y = np.zeros(NY)
+        self.y = np.zeros(self.model.n_outputs)
+        # the call's buffers and their pointers, made once: a sample costs one copy in and one C call
+        self._u = np.zeros(self.model.n_inputs)
+        self._ptrs = (self.model.ptr, self._data, ptr(self._u), ptr(self.y))
+        self._step = self.lib.ctrl_step
         self.reset()
 
     def reset(self) -> None:
@@ -227,10 +251,11 @@ class Core:
         ControllerError
             Naming what failed (a non-finite input and the time, an IK failure, ...).
         """
-        u = np.ascontiguousarray(u, dtype=float)
-        if u.shape != (self.model.n_inputs,):
-            raise ControllerError(f"block '{self.name}': {u.size} inputs, expected {self.model.n_inputs}")
-        status = self.lib.ctrl_step(self.model.ptr, self._data, float(t), ptr(u), ptr(self.y))
+        if np.shape(u) != self._u.shape:
+            raise ControllerError(f"block '{self.name}': {np.size(u)} inputs, expected {self.model.n_inputs}")
+        self._u[:] = u
+        m, d, up, yp = self._ptrs
+        status = self._step(m, d, t, up, yp)
         if status != 0:
             msg = self.lib.ctrl_message(self._data).decode()
             raise ControllerError(f"block '{self.name}' ({STATUS.get(status, 'error')}): {msg}")

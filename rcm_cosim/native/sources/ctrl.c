@@ -517,124 +517,135 @@ static void task(const CtrlModel *m, const double *q, Task *k)
     }
 }
 
-/* Smallest eigenvalue of a symmetric 5x5 matrix (cyclic Jacobi). */
-static double min_eigenvalue5(const double *G)
+/* Smallest eigenvalue of a symmetric n x n matrix, n <= 5 (cyclic Jacobi). */
+static double min_eigenvalue(const double *G, int n)
 {
     double A[25], lo;
     int sweep, p, q, k;
-    memcpy(A, G, sizeof A);
+    memcpy(A, G, sizeof(double) * n * n);
     for (sweep = 0; sweep < 60; ++sweep) {
-        double off = 0.0;
-        for (p = 0; p < 5; ++p)
-            for (q = p + 1; q < 5; ++q)
-                off += A[5 * p + q] * A[5 * p + q];
-        if (off < 1e-300)
+        double off = 0.0, diag = 0.0;
+        for (p = 0; p < n; ++p) {
+            diag += A[(n + 1) * p] * A[(n + 1) * p];
+            for (q = p + 1; q < n; ++q)
+                off += A[n * p + q] * A[n * p + q];
+        }
+        if (off <= 1e-34 * diag) /* off-diagonal at rounding level: the diagonal is the spectrum */
             break;
-        for (p = 0; p < 5; ++p)
-            for (q = p + 1; q < 5; ++q) {
-                const double apq = A[5 * p + q];
+        for (p = 0; p < n; ++p)
+            for (q = p + 1; q < n; ++q) {
+                const double apq = A[n * p + q];
                 if (apq == 0.0)
                     continue;
-                const double theta = (A[5 * q + q] - A[5 * p + p]) / (2.0 * apq);
+                const double theta = (A[n * q + q] - A[n * p + p]) / (2.0 * apq);
                 const double t = (theta >= 0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
                 const double c = 1.0 / sqrt(t * t + 1.0), sn = t * c;
-                for (k = 0; k < 5; ++k) { /* A <- A R: columns p, q */
-                    const double akp = A[5 * k + p], akq = A[5 * k + q];
-                    A[5 * k + p] = c * akp - sn * akq;
-                    A[5 * k + q] = sn * akp + c * akq;
+                for (k = 0; k < n; ++k) { /* A <- A R: columns p, q */
+                    const double akp = A[n * k + p], akq = A[n * k + q];
+                    A[n * k + p] = c * akp - sn * akq;
+                    A[n * k + q] = sn * akp + c * akq;
                 }
-                for (k = 0; k < 5; ++k) { /* A <- R^T A: rows p, q */
-                    const double apk = A[5 * p + k], aqk = A[5 * q + k];
-                    A[5 * p + k] = c * apk - sn * aqk;
-                    A[5 * q + k] = sn * apk + c * aqk;
+                for (k = 0; k < n; ++k) { /* A <- R^T A: rows p, q */
+                    const double apk = A[n * p + k], aqk = A[n * q + k];
+                    A[n * p + k] = c * apk - sn * aqk;
+                    A[n * q + k] = sn * apk + c * aqk;
                 }
             }
     }
     lo = A[0];
-    for (k = 1; k < 5; ++k)
-        if (A[6 * k] < lo)
-            lo = A[6 * k];
+    for (k = 1; k < n; ++k)
+        if (A[(n + 1) * k] < lo)
+            lo = A[(n + 1) * k];
     return lo;
 }
 
-/* Inverse of a symmetric positive definite 5x5 matrix by Cholesky; nonzero if not positive definite. */
-static int spd_inverse5(const double *A, double *inv)
+/* Inverse of a symmetric positive definite n x n matrix (n <= 5) by Cholesky; nonzero if not positive
+ * definite. */
+static int spd_inverse(const double *A, int n, double *inv)
 {
     double L[25] = {0}, Y[25];
     int i, j, k;
-    for (j = 0; j < 5; ++j) {
-        double s = A[6 * j];
+    for (j = 0; j < n; ++j) {
+        double s = A[(n + 1) * j];
         for (k = 0; k < j; ++k)
-            s -= L[5 * j + k] * L[5 * j + k];
+            s -= L[n * j + k] * L[n * j + k];
         if (!(s > 0))
             return 1;
-        L[6 * j] = sqrt(s);
-        for (i = j + 1; i < 5; ++i) {
-            double t = A[5 * i + j];
+        L[(n + 1) * j] = sqrt(s);
+        for (i = j + 1; i < n; ++i) {
+            double t = A[n * i + j];
             for (k = 0; k < j; ++k)
-                t -= L[5 * i + k] * L[5 * j + k];
-            L[5 * i + j] = t / L[6 * j];
+                t -= L[n * i + k] * L[n * j + k];
+            L[n * i + j] = t / L[(n + 1) * j];
         }
     }
-    for (j = 0; j < 5; ++j) /* columns of L^-1 (forward substitution), then L^-T L^-1 */
-        for (i = 0; i < 5; ++i) {
+    for (j = 0; j < n; ++j) /* columns of L^-1 (forward substitution), then L^-T L^-1 */
+        for (i = 0; i < n; ++i) {
             double t = i == j ? 1.0 : 0.0;
             for (k = 0; k < i; ++k)
-                t -= L[5 * i + k] * Y[5 * k + j];
-            Y[5 * i + j] = t / L[6 * i];
+                t -= L[n * i + k] * Y[n * k + j];
+            Y[n * i + j] = t / L[(n + 1) * i];
         }
-    for (i = 0; i < 5; ++i)
-        for (j = 0; j < 5; ++j) {
+    for (i = 0; i < n; ++i)
+        for (j = 0; j < n; ++j) {
             double t = 0.0;
-            for (k = 0; k < 5; ++k)
-                t += Y[5 * k + i] * Y[5 * k + j];
-            inv[5 * i + j] = t;
+            for (k = 0; k < n; ++k)
+                t += Y[n * k + i] * Y[n * k + j];
+            inv[n * i + j] = t;
         }
     return 0;
 }
 
-/* ik.damped_pinv of the 5x7 task Jacobian: J# = J^T (J J^T + lambda^2 I)^-1, which is the SVD form
- * sum s_i/(s_i^2 + lambda^2) v_i u_i^T, and the null-space projector N = I - J^T (J J^T)^-1 J. */
-static int damped_pinv(const CtrlModel *m, const double *J, double *pinv, double *N, char *msg)
+/* ik.damped_pinv of an r x 7 matrix A (r <= 5): A# = A^T (A A^T + lambda^2 I)^-1, which is the SVD form
+ * sum s_i/(s_i^2 + lambda^2) v_i u_i^T, and the null-space projector N = I - A^T (A A^T)^-1 A (7 x 7);
+ * pinv is 7 x r. A rank-deficient A (smallest singular value <= 1e-12) is an error. */
+static int pinv_rows(const double *A, int r, double damping, double sigma_min, double *pinv, double *N,
+                     const char *who, char *msg)
 {
-    double G[25], Gd[25], Gi[25], Gdi[25], JtGi[35];
+    double G[25], Gd[25], Gi[25], Gdi[25], AtGi[35];
     int i, j, k;
-    for (i = 0; i < 5; ++i)
-        for (j = 0; j < 5; ++j) {
+    for (i = 0; i < r; ++i)
+        for (j = 0; j < r; ++j) {
             double t = 0.0;
             for (k = 0; k < 7; ++k)
-                t += J[7 * i + k] * J[7 * j + k];
-            G[5 * i + j] = t;
+                t += A[7 * i + k] * A[7 * j + k];
+            G[r * i + j] = t;
         }
-    const double lmin = min_eigenvalue5(G);
+    const double lmin = min_eigenvalue(G, r);
     const double smin = sqrt(lmin > 0 ? lmin : 0.0);
-    const double sm = m->par.sigma_min;
-    const double lam2 = smin < sm ? m->par.damping * m->par.damping * (1.0 - (smin / sm) * (smin / sm)) : 0.0;
-    memcpy(Gd, G, sizeof G);
-    for (i = 0; i < 5; ++i)
-        Gd[6 * i] += lam2;
-    if (!(smin > 1e-12) || spd_inverse5(G, Gi) || spd_inverse5(Gd, Gdi)) {
-        snprintf(msg, CTRL_MSG, "IK: the task Jacobian is singular (smallest singular value %.3g)", smin);
+    const double lam2 = smin < sigma_min ? damping * damping * (1.0 - (smin / sigma_min) * (smin / sigma_min)) : 0.0;
+    memcpy(Gd, G, sizeof(double) * r * r);
+    for (i = 0; i < r; ++i)
+        Gd[(r + 1) * i] += lam2;
+    if (!(smin > 1e-12) || spd_inverse(G, r, Gi) || spd_inverse(Gd, r, Gdi)) {
+        snprintf(msg, CTRL_MSG, "%s is singular (smallest singular value %.3g)", who, smin);
         return CTRL_IK;
     }
     for (k = 0; k < 7; ++k)
-        for (j = 0; j < 5; ++j) {
+        for (j = 0; j < r; ++j) {
             double a = 0.0, b = 0.0;
-            for (i = 0; i < 5; ++i) {
-                a += J[7 * i + k] * Gdi[5 * i + j];
-                b += J[7 * i + k] * Gi[5 * i + j];
+            for (i = 0; i < r; ++i) {
+                a += A[7 * i + k] * Gdi[r * i + j];
+                b += A[7 * i + k] * Gi[r * i + j];
             }
-            pinv[5 * k + j] = a;
-            JtGi[5 * k + j] = b;
+            pinv[r * k + j] = a;
+            AtGi[r * k + j] = b;
         }
-    for (i = 0; i < 7; ++i)
-        for (j = 0; j < 7; ++j) {
-            double t = 0.0;
-            for (k = 0; k < 5; ++k)
-                t += JtGi[5 * i + k] * J[7 * k + j];
-            N[7 * i + j] = (i == j ? 1.0 : 0.0) - t;
-        }
+    if (N != NULL)
+        for (i = 0; i < 7; ++i)
+            for (j = 0; j < 7; ++j) {
+                double t = 0.0;
+                for (k = 0; k < r; ++k)
+                    t += AtGi[r * i + k] * A[7 * k + j];
+                N[7 * i + j] = (i == j ? 1.0 : 0.0) - t;
+            }
     return CTRL_OK;
+}
+
+/* The IK's damped pseudo-inverse of the 5x7 task Jacobian. */
+static int damped_pinv(const CtrlModel *m, const double *J, double *pinv, double *N, char *msg)
+{
+    return pinv_rows(J, 5, m->par.damping, m->par.sigma_min, pinv, N, "IK: the task Jacobian", msg);
 }
 
 /* ik.limit_gradient, capped. */
@@ -859,12 +870,100 @@ CTRL_API int ctrl_path_offset(const CtrlModel *m, const double q[7], const doubl
     return path_offset(m, q, NULL, tips, vels, p_rcm, v_rcm, off, msg);
 }
 
+/* ------------------------------------------------------- decoupled baseline (laws.decoupled) */
+
+/* decoupled.decoupled_terms: tip task, RCM across the axis in its null space, joint limits below both. */
+CTRL_API int ctrl_decoupled_qd(const CtrlModel *m, const double q[7], const double p_des[3], const double v_des[3],
+                               const double p_rcm[3], const double v_rcm[3], double qd[7], char *msg)
+{
+    const CtrlParams *a = &m->par;
+    const double l = a->tool_length;
+    double p_tip[3], u[3], p_f[3], Jt[21], Jf[21], Ju[21], e_t[3], r[3], err[3], B[6], rJ[21], Jr[14], JrN[14];
+    double pinv_t[21], N_t[49], pinv_r[14], b[2], w[7], Js[35], pinv_s[35], N_s[49], grad[7], qd_t[7];
+    int i, j, k, st = check_q(q, "q", msg);
+    if (st != CTRL_OK)
+        return st;
+    lwr_tool(q, l, p_tip, u, p_f);
+    lwr_tool_jacobians(q, l, Jt, Jf);
+    for (i = 0; i < 3; ++i) {
+        e_t[i] = p_des[i] - p_tip[i];
+        r[i] = p_rcm[i] - p_tip[i];
+    }
+    st = pinv_rows(Jt, 3, a->dec_damping, a->dec_sigma_min, pinv_t, N_t, "decoupled: the tip Jacobian", msg);
+    if (st != CTRL_OK)
+        return st;
+    for (i = 0; i < 7; ++i) {
+        double t = 0.0;
+        for (k = 0; k < 3; ++k)
+            t += pinv_t[3 * i + k] * (v_des[k] + a->k_tip * e_t[k]);
+        qd_t[i] = t;
+    }
+    /* robot.rcm_state and rcm_jacobian; the axis Jacobian J_u = omega x u = -(J_tip - J_flange) / l */
+    const double depth = dot3(r, u);
+    for (i = 0; i < 3; ++i)
+        err[i] = r[i] - depth * u[i];
+    for (k = 0; k < 21; ++k)
+        Ju[k] = -(Jt[k] - Jf[k]) / l;
+    for (j = 0; j < 7; ++j) {
+        const double ut = u[0] * Jt[j] + u[1] * Jt[7 + j] + u[2] * Jt[14 + j];
+        const double ru = r[0] * Ju[j] + r[1] * Ju[7 + j] + r[2] * Ju[14 + j];
+        for (i = 0; i < 3; ++i)
+            rJ[7 * i + j] = Jt[7 * i + j] - u[i] * ut + depth * Ju[7 * i + j] + u[i] * ru;
+    }
+    perp_basis(u, B);
+    for (i = 0; i < 2; ++i)
+        for (j = 0; j < 7; ++j)
+            Jr[7 * i + j] = B[3 * i] * rJ[j] + B[3 * i + 1] * rJ[7 + j] + B[3 * i + 2] * rJ[14 + j];
+    for (i = 0; i < 2; ++i)
+        for (j = 0; j < 7; ++j) {
+            double t = 0.0;
+            for (k = 0; k < 7; ++k)
+                t += Jr[7 * i + k] * N_t[7 * k + j];
+            JrN[7 * i + j] = t;
+        }
+    st = pinv_rows(JrN, 2, a->dec_damping, a->dec_sigma_min, pinv_r, NULL, "decoupled: the RCM Jacobian in the "
+                   "tip task's null space", msg);
+    if (st != CTRL_OK)
+        return st;
+    for (i = 0; i < 2; ++i) {
+        double t = 0.0;
+        for (k = 0; k < 7; ++k)
+            t += Jr[7 * i + k] * qd_t[k];
+        b[i] = B[3 * i] * (v_rcm[0] + a->k_rcm * err[0]) + B[3 * i + 1] * (v_rcm[1] + a->k_rcm * err[1]) +
+               B[3 * i + 2] * (v_rcm[2] + a->k_rcm * err[2]) - t;
+    }
+    for (i = 0; i < 7; ++i)
+        w[i] = pinv_r[2 * i] * b[0] + pinv_r[2 * i + 1] * b[1];
+    for (i = 0; i < 7; ++i) {
+        double t = 0.0;
+        for (k = 0; k < 7; ++k)
+            t += N_t[7 * i + k] * w[k];
+        qd[i] = qd_t[i] + t;
+    }
+    if (a->dec_k_null > 0) { /* level 3 in the null space of the stacked [J_t; J_r] */
+        memcpy(Js, Jt, sizeof Jt);
+        memcpy(Js + 21, Jr, sizeof Jr);
+        st = pinv_rows(Js, 5, a->dec_damping, a->dec_sigma_min, pinv_s, N_s, "decoupled: the stacked tip and RCM "
+                       "Jacobian", msg);
+        if (st != CTRL_OK)
+            return st;
+        limit_gradient(m, q, grad);
+        null_motion(N_s, grad, -a->dec_k_null, w);
+        for (i = 0; i < 7; ++i)
+            qd[i] += w[i];
+    }
+    if (a->limit_speed)
+        scale_to_speed_limits(m, qd);
+    return CTRL_OK;
+}
+
 /* ------------------------------------------------------------------------------- model and data */
 
 CTRL_API int ctrl_model_size(void) { return (int)sizeof(CtrlModel); }
 CTRL_API int ctrl_data_size(void) { return (int)sizeof(CtrlData); }
 CTRL_API int ctrl_params_size(void) { return (int)sizeof(CtrlParams); }
 CTRL_API int ctrl_n_inputs(const CtrlModel *m) { return m->n_u; }
+CTRL_API int ctrl_n_outputs(const CtrlModel *m) { return m->par.law == CTRL_DECOUPLED ? 14 : CTRL_NY; }
 CTRL_API const char *ctrl_message(const CtrlData *d) { return d->msg; }
 CTRL_API long ctrl_guard_count(const CtrlData *d, int plane) { return d->guard_count[plane]; }
 
@@ -886,6 +985,11 @@ CTRL_API int ctrl_model_init(CtrlModel *m, const CtrlParams *par, char *msg)
     }
     if (par->fuzzy && (par->n_sets < 2 || par->n_sets > CTRL_MAX_SETS)) {
         snprintf(msg, CTRL_MSG, "fuzzy n_sets = %d: need 2 <= n_sets <= %d", par->n_sets, CTRL_MAX_SETS);
+        return CTRL_BAD_MODEL;
+    }
+    if (par->law != CTRL_MPC && (par->law != CTRL_DECOUPLED || !par->pose_from_q || par->disturbed)) {
+        snprintf(msg, CTRL_MSG, "law %d unknown (or the decoupled law with tool-pose or disturbance inputs)",
+                 par->law);
         return CTRL_BAD_MODEL;
     }
     if (par->traj_kind < CTRL_ZIGZAG || par->traj_kind > CTRL_HOLD) {
@@ -1221,6 +1325,48 @@ static int step(const CtrlModel *m, CtrlData *d, double t, const double *u, doub
     return CTRL_OK;
 }
 
+/* The decoupled block's sample (blocks.decoupled.DecoupledController.compute): the command integrated
+ * into the joint reference, with the servo feedforward of the path. */
+static int step_decoupled(const CtrlModel *m, CtrlData *d, double t, const double *u, double *y)
+{
+    const CtrlParams *a = &m->par;
+    const Layout L = layout(a);
+    double p_rcm[3], v_rcm[3], tips[6], vels[6], off[7];
+    int i, j, st;
+    if (!d->started) {
+        memcpy(d->q_ref, a->has_q_start ? a->q_start : u, sizeof d->q_ref);
+        d->started = 1;
+    }
+    for (i = 0; i < 3; ++i) {
+        p_rcm[i] = a->rcm[i] + (a->moving ? u[L.d_trocar + i] : 0.0);
+        v_rcm[i] = a->moving ? u[L.v_trocar + i] : 0.0;
+    }
+    for (j = 0; j < 2; ++j) {
+        ctrl_path(m, t + a->dt * (double)j, tips + 3 * j, vels + 3 * j);
+        if (a->moving)
+            for (i = 0; i < 3; ++i) {
+                tips[3 * j + i] = tips[3 * j + i] + u[L.d_tissue + i];
+                vels[3 * j + i] = vels[3 * j + i] + u[L.v_tissue + i];
+            }
+    }
+    st = ctrl_decoupled_qd(m, u, tips, vels, p_rcm, v_rcm, y + 7, d->msg);
+    if (st != CTRL_OK)
+        return st;
+    for (i = 0; i < 7; ++i) {
+        const double v = d->q_ref[i] + a->dt * y[7 + i];
+        d->q_ref[i] = v < a->q_min[i] ? a->q_min[i] : (v > a->q_max[i] ? a->q_max[i] : v);
+        y[i] = d->q_ref[i];
+    }
+    if (a->servo) {
+        st = path_offset(m, d->q_ref, NULL, tips, vels, p_rcm, v_rcm, off, d->msg);
+        if (st != CTRL_OK)
+            return st;
+        for (i = 0; i < 7; ++i)
+            y[i] = d->q_ref[i] + off[i];
+    }
+    return CTRL_OK;
+}
+
 CTRL_API int ctrl_step(const CtrlModel *m, CtrlData *d, double t, const double *u, double *y)
 {
     char name[32];
@@ -1242,13 +1388,13 @@ CTRL_API int ctrl_step(const CtrlModel *m, CtrlData *d, double t, const double *
         }
     d->has_t_prev = 1;
     d->t_prev = t;
-    st = step(m, d, t, u, y);
+    st = m->par.law == CTRL_DECOUPLED ? step_decoupled(m, d, t, u, y) : step(m, d, t, u, y);
     if (st != CTRL_OK) {
         const size_t n = strlen(d->msg) < CTRL_MSG - 40 ? strlen(d->msg) : CTRL_MSG - 40;
         snprintf(d->msg + n, CTRL_MSG - n, " at t = %.9g s", t);
         return st;
     }
-    for (i = 0; i < CTRL_NY; ++i)
+    for (i = 0; i < ctrl_n_outputs(m); ++i)
         if (!isfinite(y[i])) {
             snprintf(d->msg, CTRL_MSG, "output %s = %g at t = %.9g s is not finite", output_name(i, name, sizeof name),
                      y[i], t);

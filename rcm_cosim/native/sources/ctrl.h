@@ -31,6 +31,9 @@
 #define CTRL_NY 32            /* outputs: q_ref 7, qd_ref 7, p_cmd 3, u_cmd 3, u_xy, u_xz, uf_xy, uf_xz 3 each */
 #define CTRL_MSG 512
 
+/* control laws */
+enum { CTRL_MPC = 0, CTRL_DECOUPLED = 1 };
+
 /* trajectory kinds (rcm_cosim.model.trajectory.KINDS) */
 enum { CTRL_ZIGZAG = 0, CTRL_SINE = 1, CTRL_HOLD = 2 };
 
@@ -42,6 +45,8 @@ enum { CTRL_OK = 0, CTRL_BAD_INPUT = 1, CTRL_GEOMETRY = 2, CTRL_IK = 3, CTRL_BAD
 typedef struct {
     int traj_kind, p, M, fuzzy, n_sets, servo;
     int moving, disturbed, feedforward, pivot, pose_from_q, has_q_start, bounded;
+    int law;          /* CTRL_MPC (the MPC(-fuzzy) block) or CTRL_DECOUPLED (the decoupled baseline) */
+    int limit_speed;  /* decoupled: scale qd to the joint speed limits */
     /* reference path (rcm_cosim.model.trajectory.Trajectory) and the RCM point at rest, m, s */
     double origin[3], length, amplitude, cycles, duration, hold;
     double rcm[3];
@@ -62,6 +67,9 @@ typedef struct {
     /* servo feedforward (rcm_cosim.laws.feedforward.ServoModel) */
     double servo_K[7], viscous[7];
     double q_start[7];
+    /* decoupled baseline (rcm_cosim.laws.decoupled.DecoupledGains); the servo feedforward then uses the
+     * IK fields above with ik.DEFAULT's values */
+    double k_tip, k_rcm, dec_k_null, dec_damping, dec_sigma_min;
 } CtrlParams;
 
 typedef struct {
@@ -86,8 +94,10 @@ CTRL_API int ctrl_params_size(void);
 /* Checks the parameters and fills the model; msg (CTRL_MSG chars) names what is wrong. */
 CTRL_API int ctrl_model_init(CtrlModel *m, const CtrlParams *par, char *msg);
 CTRL_API int ctrl_n_inputs(const CtrlModel *m);
+CTRL_API int ctrl_n_outputs(const CtrlModel *m);
 CTRL_API void ctrl_reset(const CtrlModel *m, CtrlData *d);
-/* One sample at t (s): inputs u (ctrl_n_inputs values, the block's input order), outputs y (CTRL_NY). */
+/* One sample at t (s): inputs u (ctrl_n_inputs values, the block's input order), outputs y (ctrl_n_outputs:
+ * CTRL_NY for the MPC, q_ref and qd_ref for the decoupled baseline). */
 CTRL_API int ctrl_step(const CtrlModel *m, CtrlData *d, double t, const double *u, double *y);
 CTRL_API const char *ctrl_message(const CtrlData *d);
 CTRL_API long ctrl_guard_count(const CtrlData *d, int plane);
@@ -115,5 +125,10 @@ CTRL_API int ctrl_differential_qd(const CtrlModel *m, const double q[7], const d
                                   const double omega[3], double qd[7], char *msg);
 CTRL_API int ctrl_path_offset(const CtrlModel *m, const double q[7], const double tips[6], const double vels[6],
                               const double p_rcm[3], const double v_rcm[3], double off[7], char *msg);
+CTRL_API int ctrl_decoupled_qd(const CtrlModel *m, const double q[7], const double p_des[3], const double v_des[3],
+                               const double p_rcm[3], const double v_rcm[3], double qd[7], char *msg);
+
+CTRL_API int ctrl_decoupled_qd(const CtrlModel *m, const double q[7], const double p_des[3], const double v_des[3],
+                               const double p_rcm[3], const double v_rcm[3], double qd[7], char *msg);
 
 #endif
