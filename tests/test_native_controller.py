@@ -228,3 +228,13 @@ def test_other_kinematics_are_refused(setup, monkeypatch):
     monkeypatch.setattr(robot_mod, "forward", shifted)
     with pytest.raises(native.ControllerError, match="uses the LWR4\\+ parameter table's kinematics"):
         native.check_robot(setup["robot"])
+
+
+def test_non_finite_output_names_the_output_and_the_time(setup):
+    """A servo stiffness that underflows the feedforward's division (K = 1e-320 N m/rad passes as > 0)
+    makes q_ref infinite: the core names the output instead of returning it."""
+    servo = ff.ServoModel(K=np.full(7, 1e-320), viscous=np.zeros(7))
+    c = native.make_params(setup["robot"], setup["ref"], setup["gains"], setup["fp"], setup["ik"], setup["q0"],
+                           servo=servo, pose_from_q=True)
+    with pytest.raises(native.ControllerError, match=r"\(bad output\): output q_ref\[\d\] = -?inf at t = 2 s"):
+        native.Core(c).step(2.0, setup["q0"])  # on the path: the joints move
