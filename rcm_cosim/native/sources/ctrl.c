@@ -88,13 +88,10 @@ CTRL_API void ctrl_path(const CtrlModel *m, double t, double p[3], double v[3])
 
 /* ------------------------------------------------------------------------- geometry (model.geometry) */
 
-/* plane_states: (x, y, atan2(u_y, u_x)), (x, z, atan2(u_z, u_x)) of the unit axis u (renormalised). */
-CTRL_API int ctrl_plane_states(const double p_tip[3], const double u_in[3], double ux_min, double X[6], char *msg)
+/* (x, y, atan2(u_y, u_x)), (x, z, atan2(u_z, u_x)) once u_x >= ux_min is checked. */
+static int states_of(const double *p_tip, const double *u, double ux_min, double X[6], char *msg)
 {
-    double u[3];
-    int st = unit3(u_in, u, "u", msg);
-    if (st == CTRL_OK)
-        st = check_ux(u, ux_min, msg);
+    const int st = check_ux(u, ux_min, msg);
     if (st != CTRL_OK)
         return st;
     X[0] = p_tip[0];
@@ -104,6 +101,14 @@ CTRL_API int ctrl_plane_states(const double p_tip[3], const double u_in[3], doub
     X[4] = p_tip[2];
     X[5] = atan2(u[2], u[0]);
     return CTRL_OK;
+}
+
+/* plane_states of the unit axis u (renormalised, as geometry._unit). */
+CTRL_API int ctrl_plane_states(const double p_tip[3], const double u_in[3], double ux_min, double X[6], char *msg)
+{
+    double u[3];
+    const int st = unit3(u_in, u, "u", msg);
+    return st != CTRL_OK ? st : states_of(p_tip, u, ux_min, X, msg);
 }
 
 /* desired_axis: (p_rcm - tip) / |p_rcm - tip|. */
@@ -137,18 +142,8 @@ CTRL_API int ctrl_desired_plane_states(const double tip[3], const double p_rcm[3
 static int desired_states_row(const double *tip, const double *p_rcm, double ux_min, double X[6], char *msg)
 {
     double u[3];
-    int st = desired_axis(tip, p_rcm, u, NULL, msg);
-    if (st == CTRL_OK)
-        st = check_ux(u, ux_min, msg);
-    if (st != CTRL_OK)
-        return st;
-    X[0] = tip[0];
-    X[1] = tip[1];
-    X[2] = atan2(u[1], u[0]);
-    X[3] = tip[0];
-    X[4] = tip[2];
-    X[5] = atan2(u[2], u[0]);
-    return CTRL_OK;
+    const int st = desired_axis(tip, p_rcm, u, NULL, msg);
+    return st != CTRL_OK ? st : states_of(tip, u, ux_min, X, msg);
 }
 
 /* desired_plane_rates (with plane_rates). v_rcm may be NULL (zero). */
