@@ -241,7 +241,7 @@ def test_failed_controller_step_is_fmi2error_with_the_reason_logged(exported):
         f.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.001)
     assert err.value.status == FMI2_ERROR
     text = "\n".join(m for _, m in logs)
-    assert "the controller failed at t = 0.0 s: ProjectionError" in text
+    assert "the controller failed at t = 0.0 s: ControllerError" in text and "u_x = -1 < ux_min" in text
     f.freeInstance()
 
 
