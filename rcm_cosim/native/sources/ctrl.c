@@ -867,39 +867,22 @@ CTRL_API int ctrl_path_offset(const CtrlModel *m, const double q[7], const doubl
 
 /* ------------------------------------------------------- decoupled baseline (laws.decoupled) */
 
-/* decoupled.decoupled_terms: tip task, RCM across the axis in its null space, joint limits below both. */
-CTRL_API int ctrl_decoupled_qd(const CtrlModel *m, const double q[7], const double p_des[3], const double v_des[3],
-                               const double p_rcm[3], const double v_rcm[3], double qd[7], char *msg)
+/* The RCM task across the tool axis (robot.rcm_state, robot.rcm_jacobian, times the basis B): its error
+ * err = p_rcm - p_line (3) and Jacobian J_r = B J_line (2 x 7). The axis Jacobian is
+ * J_u = omega x u = -(J_tip - J_flange) / l. */
+static void rcm_task(const double *p_tip, const double *u, const double *Jt, const double *Jf, double l,
+                     const double *p_rcm, double *err, double *B, double *Jr)
 {
-    const CtrlParams *a = &m->par;
-    const double l = a->tool_length;
-    double p_tip[3], u[3], p_f[3], Jt[21], Jf[21], Ju[21], e_t[3], r[3], err[3], B[6], rJ[21], Jr[14], JrN[14];
-    double pinv_t[21], N_t[49], pinv_r[14], b[2], w[7], Js[35], pinv_s[35], N_s[49], grad[7], qd_t[7];
-    int i, j, k, st = check_q(q, "q", msg);
-    if (st != CTRL_OK)
-        return st;
-    lwr_tool(q, l, p_tip, u, p_f);
-    lwr_tool_jacobians(q, l, Jt, Jf);
-    for (i = 0; i < 3; ++i) {
-        e_t[i] = p_des[i] - p_tip[i];
+    double r[3], Ju[21], rJ[21];
+    int i, j, k;
+    for (i = 0; i < 3; ++i)
         r[i] = p_rcm[i] - p_tip[i];
-    }
-    st = pinv_rows(Jt, 3, a->dec_damping, a->dec_sigma_min, pinv_t, N_t, "decoupled: the tip Jacobian", msg);
-    if (st != CTRL_OK)
-        return st;
-    for (i = 0; i < 7; ++i) {
-        double t = 0.0;
-        for (k = 0; k < 3; ++k)
-            t += pinv_t[3 * i + k] * (v_des[k] + a->k_tip * e_t[k]);
-        qd_t[i] = t;
-    }
-    /* robot.rcm_state and rcm_jacobian; the axis Jacobian J_u = omega x u = -(J_tip - J_flange) / l */
     const double depth = dot3(r, u);
     for (i = 0; i < 3; ++i)
         err[i] = r[i] - depth * u[i];
     for (k = 0; k < 21; ++k)
         Ju[k] = -(Jt[k] - Jf[k]) / l;
-    for (j = 0; j < 7; ++j) {
+    for (j = 0; j < 7; ++j) { /* (I - u u^T) J_tip + depth J_u + u (r^T J_u) */
         const double ut = u[0] * Jt[j] + u[1] * Jt[7 + j] + u[2] * Jt[14 + j];
         const double ru = r[0] * Ju[j] + r[1] * Ju[7 + j] + r[2] * Ju[14 + j];
         for (i = 0; i < 3; ++i)
@@ -909,6 +892,15 @@ CTRL_API int ctrl_decoupled_qd(const CtrlModel *m, const double q[7], const doub
     for (i = 0; i < 2; ++i)
         for (j = 0; j < 7; ++j)
             Jr[7 * i + j] = B[3 * i] * rJ[j] + B[3 * i + 1] * rJ[7 + j] + B[3 * i + 2] * rJ[14 + j];
+}
+
+/* Level 2: N_t (J_r N_t)# (B (v_rcm + k_rcm err) - J_r qd_t), added to qd. */
+static int rcm_level(const CtrlModel *m, const double *N_t, const double *Jr, const double *B, const double *err,
+                     const double *v_rcm, const double *qd_t, double *qd, char *msg)
+{
+    const CtrlParams *a = &m->par;
+    double JrN[14], pinv_r[14], b[2], w[7];
+    int i, j, k, st;
     for (i = 0; i < 2; ++i)
         for (j = 0; j < 7; ++j) {
             double t = 0.0;
@@ -933,20 +925,58 @@ CTRL_API int ctrl_decoupled_qd(const CtrlModel *m, const double q[7], const doub
         double t = 0.0;
         for (k = 0; k < 7; ++k)
             t += N_t[7 * i + k] * w[k];
-        qd[i] = qd_t[i] + t;
+        qd[i] += t;
     }
-    if (a->dec_k_null > 0) { /* level 3 in the null space of the stacked [J_t; J_r] */
-        memcpy(Js, Jt, sizeof Jt);
-        memcpy(Js + 21, Jr, sizeof Jr);
-        st = pinv_rows(Js, 5, a->dec_damping, a->dec_sigma_min, pinv_s, N_s, "decoupled: the stacked tip and RCM "
-                       "Jacobian", msg);
-        if (st != CTRL_OK)
-            return st;
-        limit_gradient(m, q, grad);
-        null_motion(N_s, grad, -a->dec_k_null, w);
-        for (i = 0; i < 7; ++i)
-            qd[i] += w[i];
+    return CTRL_OK;
+}
+
+/* Level 3: -k_null N_tr grad H in the null space of the stacked [J_t; J_r], added to qd. */
+static int null_level(const CtrlModel *m, const double *q, const double *Jt, const double *Jr, double *qd,
+                      char *msg)
+{
+    double Js[35], pinv_s[35], N_s[49], grad[7], w[7];
+    int i;
+    memcpy(Js, Jt, sizeof(double) * 21);
+    memcpy(Js + 21, Jr, sizeof(double) * 14);
+    const int st = pinv_rows(Js, 5, m->par.dec_damping, m->par.dec_sigma_min, pinv_s, N_s,
+                             "decoupled: the stacked tip and RCM Jacobian", msg);
+    if (st != CTRL_OK)
+        return st;
+    limit_gradient(m, q, grad);
+    null_motion(N_s, grad, -m->par.dec_k_null, w);
+    for (i = 0; i < 7; ++i)
+        qd[i] += w[i];
+    return CTRL_OK;
+}
+
+/* decoupled.decoupled_terms: tip task, RCM across the axis in its null space, joint limits below both. */
+CTRL_API int ctrl_decoupled_qd(const CtrlModel *m, const double q[7], const double p_des[3], const double v_des[3],
+                               const double p_rcm[3], const double v_rcm[3], double qd[7], char *msg)
+{
+    const CtrlParams *a = &m->par;
+    double p_tip[3], u[3], p_f[3], Jt[21], Jf[21], e_t[3], err[3], B[6], Jr[14], pinv_t[21], N_t[49], qd_t[7];
+    int i, k, st = check_q(q, "q", msg);
+    if (st != CTRL_OK)
+        return st;
+    lwr_tool(q, a->tool_length, p_tip, u, p_f);
+    lwr_tool_jacobians(q, a->tool_length, Jt, Jf);
+    for (i = 0; i < 3; ++i)
+        e_t[i] = p_des[i] - p_tip[i];
+    st = pinv_rows(Jt, 3, a->dec_damping, a->dec_sigma_min, pinv_t, N_t, "decoupled: the tip Jacobian", msg);
+    if (st != CTRL_OK)
+        return st;
+    for (i = 0; i < 7; ++i) { /* level 1: J_t# (v_des + k_tip e_t) */
+        double t = 0.0;
+        for (k = 0; k < 3; ++k)
+            t += pinv_t[3 * i + k] * (v_des[k] + a->k_tip * e_t[k]);
+        qd[i] = qd_t[i] = t;
     }
+    rcm_task(p_tip, u, Jt, Jf, a->tool_length, p_rcm, err, B, Jr);
+    st = rcm_level(m, N_t, Jr, B, err, v_rcm, qd_t, qd, msg);
+    if (st == CTRL_OK && a->dec_k_null > 0)
+        st = null_level(m, q, Jt, Jr, qd, msg);
+    if (st != CTRL_OK)
+        return st;
     if (a->limit_speed)
         scale_to_speed_limits(m, qd);
     return CTRL_OK;
