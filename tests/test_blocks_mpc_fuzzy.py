@@ -171,3 +171,14 @@ def test_nan_input_is_named_with_its_time(sine):
     inputs["q[3]"] = float("nan")
     with pytest.raises(ControllerError, match=r"input q\[3\] = nan at t = 0.001 s is not finite"):
         block.step(0.001, inputs)
+
+
+def test_fuzzy_weights_and_guard_count_agree_with_the_oracle(monkeypatch):
+    """After the same samples the compiled compensators' weights and guard counts are the oracle's."""
+    block, samples = recorded_run(monkeypatch, MPCFuzzyController, "experiment-two-sine", 0.3)
+    oracle = oracle_of(block)
+    replay(oracle, samples)
+    for k, plane in enumerate(("xy", "xz")):
+        theta = block.core.theta(k)
+        assert np.abs(theta).max() > 0 and np.abs(theta - oracle.fuzzy[plane].theta).max() < 1e-12
+        assert block.guard_count[plane] == oracle.fuzzy[plane].guard_count
