@@ -97,9 +97,15 @@ def test_scaled_weights_scale_every_static_gain():
 
 
 PACKAGED_BOUNDARY_OFF = pytest.mark.xfail(strict=True, reason=(
-    "finding of the retune (issue 11): at the packaged weights q = (1300, 780, 2100) the realistic arm's "
-    "co-simulated boundary is 5.38-5.45x against 6.14x predicted (12 % off, outside the 5 % asked); at the "
-    "earlier weights (3000, 1700, 7600) the same plant agrees within 2 % (2.45-2.48x against 2.42x)"))
+    "finding of issue 11 (docs/design.md, 'The gain-boundary cross-check'): at the packaged weights q = (1300, "
+    "780, 2100) the co-simulated boundary is 5.38-5.45x against 6.14x predicted (12 % off). Not noise (5.32-5.38x "
+    "without), not the mismatch (unchanged without), not the half-tick hold (6.06-6.21x from no to a full tick), "
+    "not the IK's null-space drift (5.35-5.41x with k_null = 0), not the window (5.48-5.54x settling 9 s). The "
+    "prediction rests on two tanh-smoothed Coulomb frictions read at zero speed: the motor side's f_c / v_s "
+    "(6.14x -> 2.50x without it) and, with the wall closed around the arm, the trocar seal's f_seal / v_seal "
+    "(6.26x -> 6.47x); the co-simulation, whose joints and seal move, drops to 2.73-2.76x without the wall and "
+    "2.82-2.85x without the seal's friction while the model says 6.14x and 6.26x. A linearisation at rest of "
+    "friction the run does not keep at rest cannot give the boundary within 5 %"))
 
 
 @pytest.mark.slow
@@ -118,3 +124,22 @@ def test_cosimulated_gain_boundary_matches_the_simultaneous_margin(q_base, reque
     lo, hi = b.cosim_bracket
     assert not next(r for r in b.runs if r.factor == lo).diverged
     assert next(r for r in b.runs if r.factor == hi).diverged
+
+
+def test_a_stopped_run_says_whether_a_limit_or_an_error_stopped_it(monkeypatch):
+    from rcm_cosim.errors import RcmCosimError
+
+    s = sc.load("experiment-two-sine")
+    msgs = {"limit": "the arm's safety stop ended the run: joint 4 at 2.247 rad/s exceeds its limit 2.234 rad/s "
+                     "(128 deg/s) at t = 5.64466667 s (5645 rows up to t = 5.644 s recorded)",
+            "error": "block 'ctrl' failed at t = 5.391 s: ProjectionError: tool axis u has u_x < ux_min"}
+    for outcome, msg in msgs.items():
+        def fail(*args, msg=msg, **kwargs):
+            raise RcmCosimError(msg)
+
+        monkeypatch.setattr(cc.closedloop, "simulate", fail)
+        r = cc._gain_run(s, 1.0, None, 0.25, 0.002, 1.0, 6.0, None, lambda c: 0.5)
+        assert r.diverged and r.outcome == outcome and f"({outcome})" in r.note
+    assert r.stop_time_s == pytest.approx(5.391)
+    assert cc._stop_time(msgs["limit"]) == pytest.approx(5.644)  # the last time named
+    assert math.isnan(cc._stop_time("no time here"))

@@ -251,3 +251,87 @@ def test_elastic_arm_fmu_linearises_with_its_motor_side_and_latency():
     np.testing.assert_allclose(dc, np.eye(7), atol=1e-6)
     assert j.latency_s == pytest.approx(2 * 0.001 + 0.5 / 3000.0)  # defaults: 1 + 1 FRI samples, half a tick
     assert max(f for f, _ in j.modes()) > 50.0  # the joints' elastic modes
+
+
+@pytest.fixture(scope="module")
+def walled():
+    """The packaged scenario's start configuration, its wall law and coupling, and the elastic arm linearised
+    with and without the wall closed around it."""
+    from rcm_cosim import scenario as sc
+    from rcm_cosim.plants import build
+
+    s = sc.load("experiment-two-sine")
+    robot = rb.load(s.tool_length)
+    q0 = sv.start_configuration(s)
+    law = sv.wall_law(s)
+    cpl = sv.wall_coupling(robot, q0, law)
+    fmu = build.ensure_fmus()["LWR4plusElastic"]
+    params = {"tool_length": s.tool_length}
+    return s, robot, q0, cpl, sv.linearise_fmu(fmu, q0, params), sv.linearise_fmu(fmu, q0, params, wall=cpl)
+
+
+def _wall_fmu_force(robot, q, qd, law, tool_length):
+    """f_wall of the AbdominalWall FMU (its own C, through FMI) for the arm at (q, qd), kinematics by Pinocchio."""
+    from fmi2_slave import Slave  # tests/fmi2_slave.py
+    from rcm_cosim.plants.build import fmu_path
+
+    kin = rb.kinematics(robot, robot.new_data(), q)
+    start = {"tool_length": tool_length, "k_wall": law.stiffness, "c_wall": law.damping}
+    for i in range(3):
+        start.update({f"trocar_point[{i + 1}]": law.trocar[i], f"p_tip[{i + 1}]": kin.p_tip[i],
+                      f"u_tool[{i + 1}]": (kin.p_flange - kin.p_tip)[i] / tool_length,
+                      f"v_tip[{i + 1}]": (kin.J_tip[:3] @ qd)[i], f"v_flange[{i + 1}]": (kin.J_flange[:3] @ qd)[i]})
+    slave = Slave(fmu_path("AbdominalWall"))
+    try:
+        slave.init(start)
+        return np.array(slave.real([f"f_wall[{i}]" for i in (1, 2, 3)]))
+    finally:
+        slave.close()
+
+
+def test_wall_coupling_is_the_wall_fmus_force_differentiated(walled):
+    # oracle: central differences of the AbdominalWall FMU's force, the arm moved by Pinocchio's kinematics
+    s, robot, q0, cpl, _, _ = walled
+    assert cpl.s_wall == pytest.approx(np.linalg.norm(np.asarray(s.rcm_point) - rb.kinematics(
+        robot, robot.new_data(), q0).p_tip), rel=1e-9)
+    assert np.abs(_wall_fmu_force(robot, q0, np.zeros(7), cpl.law, s.tool_length)).max() < 1e-6  # through the trocar
+    h, v = 1e-6, 1e-7  # rad, rad/s: the seal's tanh stays in its linear part (v_seal = 1 mm/s)
+    for j in range(7):
+        e = np.eye(7)[j]
+        dq = (_wall_fmu_force(robot, q0 + h * e, np.zeros(7), cpl.law, s.tool_length)
+              - _wall_fmu_force(robot, q0 - h * e, np.zeros(7), cpl.law, s.tool_length)) / (2 * h)
+        dqd = (_wall_fmu_force(robot, q0, v * e, cpl.law, s.tool_length)
+               - _wall_fmu_force(robot, q0, -v * e, cpl.law, s.tool_length)) / (2 * v)
+        np.testing.assert_allclose(cpl.F_q[:, j], dq, rtol=1e-5, atol=1e-6 * np.abs(cpl.F_q).max())
+        np.testing.assert_allclose(cpl.F_qd[:, j], dqd, rtol=1e-5, atol=1e-6 * np.abs(cpl.F_qd).max())
+
+
+def test_wall_enters_the_arm_through_the_inverse_mass_matrix(walled):
+    # oracle: Pinocchio's mass matrix of the FMU's link set, M qdd = ... + J_w^T f_wall (elastic_oracle)
+    import elastic_oracle as oracle
+
+    s, robot, q0, cpl, bare, with_wall = walled
+    kin = rb.kinematics(robot, robot.new_data(), q0)
+    a = cpl.s_wall / s.tool_length
+    J_w = (1 - a) * kin.J_tip[:3] + a * kin.J_flange[:3]
+    M = oracle.mass_matrix(oracle.plant_model(lwr4plus.fmu_link_parameters(lwr4plus.ELASTIC)), q0)
+    G = np.linalg.solve(M, J_w.T)
+    expected = np.zeros_like(bare.A)
+    expected[7:14, :7] = G @ cpl.F_q
+    expected[7:14, 7:14] = G @ cpl.F_qd
+    delta = with_wall.A - bare.A  # only the link accelerations change, by M^-1 J_w^T (F_q dq + F_qd dqd)
+    np.testing.assert_allclose(delta, expected, rtol=0, atol=1e-6 * np.abs(expected).max())
+    assert with_wall.wall is cpl and bare.wall is None
+
+
+def test_wall_law_of_a_scenario():
+    from rcm_cosim import scenario as sc
+
+    s = sc.replace(sc.load("experiment-two-sine"), **{"patient.wall_stiffness": 500.0, "patient.seal_friction": 2.0})
+    law = sv.wall_law(s)
+    assert (law.stiffness, law.damping) == (500.0, s.patient.wall_damping)
+    assert law.axial_damping == pytest.approx(2.0 / 0.001 + 5.0)  # f_seal / v_seal + c_seal (FMU start values)
+    np.testing.assert_allclose(law.trocar, s.rcm_point)
+    assert sv.wall_law(sc.replace(s, **{"patient.wall": False})) is None
+    with pytest.raises(ValueError, match="passes"):
+        sv.wall_coupling(rb.load(s.tool_length), np.asarray(lwr4plus.LWR4PLUS.q_start), law)

@@ -700,13 +700,12 @@ def path_check(scenario, params, delay, planes=models.PLANES, samples=5, fmu_pat
     data = robot.new_data()
     ref = reference_of(scenario)
     q = start_configuration(scenario, robot)
-    fmu_params = sc.lwr_parameters(scenario)  # as closedloop.build_system
     out = []
     for t in np.linspace(0.0, scenario.trajectory.end_time, samples):
         tip, _ = ref.tip(float(t))
         u = geometry.desired_axis(tip, ref.rcm())
         q = ik.solve(robot, data, geometry.wrist_position(tip, u, robot.tool_length), u, q)
-        servo = sv.servo_model(sv.linearise_fmu(fmu_path, q, fmu_params), robot)
+        servo = sv.from_scenario(scenario, fmu_path, q0=q)  # with its wall and latencies, as at the start
         c = tuning.check(params, servo, delay, planes=planes)
         out.append(PathPoint(time_s=float(t), q_rad=q.tolist(), stable=all(m.stable for m in c.margins.values()),
                              passes=c.passes, gain_margin_db=min(m.gain_margin_db for m in c.margins.values()),

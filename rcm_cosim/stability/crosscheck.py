@@ -25,7 +25,9 @@ for ``settle + window`` seconds. Divergence criterion (:func:`divergence`): the 
 fitted sinusoid at the disturbance frequency, offset and drift per axis, is cut into windows of
 ``window_s``; the run diverges if it stops early (an IK, FMU or safety-stop error, or the FMU ends the
 run), or if the RMS of that remainder grows over the run (least-squares slope of its logarithm
-> 0) and its last window is more than ``growth`` times its first. Bisection in ``log c`` on the
+> 0) and its last window is more than ``growth`` times its first; each run records which (its
+``outcome``: bounded, growing, stopped by the safety stop at a joint velocity limit, or by another
+error), since a limit can stop a large transient of a loop that is linearly stable. Bisection in ``log c`` on the
 co-simulation until the bracket is narrower than ``bracket`` (relative); the bracket starts around
 the predicted factor and is widened until its ends are stable and diverging (both co-simulated).
 """
@@ -33,6 +35,7 @@ the predicted factor and is widened until its ends are stable and diverging (bot
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -422,7 +425,7 @@ class GainRun:
     model_spectral_radius : float
         Largest closed-loop pole modulus of the coupled 5-axis model at that factor (-).
     diverged : bool
-        The co-simulation's verdict (:func:`divergence`).
+        The co-simulation's verdict: not ``"bounded"`` (see ``outcome``).
     growth_per_s : float
         Least-squares slope of the log RMS of the error remainder (1/s); NaN if the run stopped.
     growth : float
@@ -431,6 +434,13 @@ class GainRun:
         Why: the growth, or the error that stopped the run.
     wall_s : float
         Wall time of the run (s).
+    outcome : str
+        ``"bounded"`` or ``"growing"`` (:func:`divergence` on a run that finished); ``"limit"``: the arm's
+        safety stop at a joint velocity limit ended the run (a nonlinear limit reached, which a linearly
+        unstable loop reaches, but so can a large transient of a linearly stable one); ``"error"``: another
+        error (IK, FMU) or an early end stopped it.
+    stop_time_s : float
+        When a stopped run ended (s); NaN if it finished.
     """
 
     factor: float
@@ -442,6 +452,8 @@ class GainRun:
     growth: float
     note: str
     wall_s: float
+    outcome: str = ""
+    stop_time_s: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -565,14 +577,27 @@ def _gain_run(scenario, factor, q_base, frequency_hz, amplitude, settle, window,
     try:
         res = closedloop.simulate(run, out_dir=None, progress=False, fmus=fmus)
     except RcmCosimError as exc:  # a diverging run stops with the IK's, an FMU's or the safety stop's error
+        msg = str(exc)
+        outcome = "limit" if "safety stop" in msg else "error"
         return GainRun(float(factor), q, k, model_rho(factor), True, math.nan, math.nan,
-                       f"run stopped: {str(exc).splitlines()[0][:200]}", time.time() - t0)
+                       f"run stopped ({outcome}): {msg.splitlines()[0][:200]}", time.time() - t0, outcome=outcome,
+                       stop_time_s=_stop_time(msg))
     t_end = float(res.recording.time[-1])
     if t_end < run.stop_time - 1.5 * run.controller.dt:
         return GainRun(float(factor), q, k, model_rho(factor), True, math.nan, math.nan,
-                       f"run ended early at t = {t_end:.3f} s", time.time() - t0)
+                       f"run ended early at t = {t_end:.3f} s", time.time() - t0, outcome="error", stop_time_s=t_end)
     div, slope, ratio, note = divergence(res, frequency_hz, settle)
-    return GainRun(float(factor), q, k, model_rho(factor), bool(div), slope, ratio, note, time.time() - t0)
+    return GainRun(float(factor), q, k, model_rho(factor), bool(div), slope, ratio, note, time.time() - t0,
+                   outcome="growing" if div else "bounded")
+
+
+def _stop_time(message):
+    """The time a stopped run's error message names (the last ``t = ... s``), NaN if none."""
+    found = re.findall(r"t = ([0-9.eE+-]+) s", message)
+    try:
+        return float(found[-1]) if found else math.nan
+    except ValueError:
+        return math.nan
 
 
 def gain_boundary(scenario, servo=None, q_base=None, amplitude=0.002, frequency_hz=None, settle=1.0, window=6.0,
@@ -632,7 +657,8 @@ def gain_boundary(scenario, servo=None, q_base=None, amplitude=0.002, frequency_
         difference=diff, tolerance=tolerance, agrees=abs(diff) <= tolerance,
         criterion=(f"diverged: the run stops early, or the tip error less its fitted {f:g} Hz sinusoid, offset and "
                    f"drift grows over [{settle:g}, {settle + window:g}] s (log-RMS slope > 0 and last 0.25 s window "
-                   "over 2x the first)"),
+                   "over 2x the first); each run's outcome says which: growing, or stopped by the safety stop at a "
+                   "joint velocity limit ('limit'), or by another error"),
         runs=runs, elapsed_s=time.time() - t0)
 
 

@@ -15,6 +15,12 @@ gravity terms cancel up to the FMU's own accuracy). Sensor noise is switched off
 linearisation (``noise_on = false`` if the FMU has it); what is sampled rather than continuous in
 the FMU (quantisation, noise, the FRI's latency) is not in its derivatives, so not in this model.
 
+The abdominal wall (optional, :func:`from_scenario` ``with_wall``; off by default, see docs/design.md,
+"The gain-boundary cross-check"). :func:`wall_coupling` linearises the AbdominalWall FMU's law about the
+tool through the trocar and :func:`linearise_fmu` closes it around the arm through the FMU's own
+``f_wall`` input, continuous (the co-simulation samples it every master step of 1 ms: the difference in
+the predicted critical factor is 2 %).
+
 Mapping to the planes. The measured plane states are functions of ``q`` through the
 forward kinematics: tip position ``(x, y, z)`` and the projection angles
 ``theta_xy = atan2(u_y, u_x)``, ``theta_xz = atan2(u_z, u_x)``. Stacked,
@@ -64,7 +70,7 @@ from rcm_cosim.errors import fmt
 from rcm_cosim.model import lwr4plus
 from rcm_cosim.model import robot as rb
 from rcm_cosim.plants.build import ensure_fmus
-from rcm_cosim.scenario import lwr_parameters
+from rcm_cosim.scenario import lwr_parameters, wall_parameters
 
 NJ = lwr4plus.NJ
 TASK_LABELS = ("x", "y", "z", "theta_xy", "theta_xz")
@@ -108,6 +114,8 @@ class JointModel:
         Pure delay of the loop through the arm (s): the FRI's command plus measurement latency
         (``(command_latency + measurement_latency) fri_period`` of the FMU), which its derivatives do
         not contain; :meth:`ServoModel.discrete` puts it in. 0 for the rigid LWR4plus.
+    wall : WallCoupling or None
+        The abdominal wall closed around the arm in ``A`` (:func:`linearise_fmu`), or None (no wall).
     """
 
     A: np.ndarray
@@ -118,6 +126,7 @@ class JointModel:
     x0: np.ndarray | None = None
     q_ref0: np.ndarray | None = None
     latency_s: float = 0.0
+    wall: "WallCoupling | None" = None
 
     @property
     def n_states(self):
@@ -294,7 +303,7 @@ def rest_point(f, q0, state_names, tol=1e-8, eps=1e-6, max_iter=30):
     return np.concatenate([q0, z[:n - NJ]]), np.concatenate([z[n - NJ:], np.zeros(NJ)])
 
 
-def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6):
+def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6, wall=None):
     """Linearise an arm FMU's Model Exchange derivatives at rest with the link side at ``q0``.
 
     The FMU runs through the engine's FMI layer (:class:`rcm_cosim.cosim.fmi.MEModel`): states and
@@ -314,6 +323,11 @@ def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6):
         ``noise_on`` is forced false (the model is the noise-free dynamics).
     eps : float
         Central-difference step on states and inputs (SI units).
+    wall : WallCoupling or None
+        The abdominal wall to close around the arm (:func:`wall_coupling`): its linearised force
+        ``df = F_q dq + F_qd dqd`` (:func:`wall_jacobians`) enters the FMU's dynamics through its own
+        ``f_wall`` input at ``s_wall``, ``A += G [F_q, F_qd, 0]`` with ``G = d(dx)/d(f_wall)`` read from
+        the FMU by central differences. None: no wall (``f_wall = 0``).
 
     Returns
     -------
@@ -344,6 +358,8 @@ def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6):
             except ValueError as exc:
                 raise ValueError(f"{name}: {exc}") from exc
             A, B = _central_differences(f, x0, u0, eps)
+            if wall is not None:
+                A = _close_wall(model, f, x0, u0, A, wall, name)
     except CosimError as exc:
         raise ValueError(f"{fmu_path}: {exc}") from exc
     if sampled and "control_rate" in info.variables:  # the controller's zero-order hold, as half a tick of delay
@@ -352,7 +368,7 @@ def linearise_fmu(fmu_path, q0, parameters=None, eps=1e-6):
         raise ValueError(f"{name}: the state derivatives do not respond to q_ref (a command that reaches the "
                          "dynamics only at events cannot be linearised from the derivatives)")
     return JointModel(A=A, B=B, q0=q0.copy(), source=f"FMU Model Exchange linearisation: {name}",
-                      state_names=tuple(states), x0=x0, q_ref0=u0[:NJ].copy(), latency_s=latency)
+                      state_names=tuple(states), x0=x0, q_ref0=u0[:NJ].copy(), latency_s=latency, wall=wall)
 
 
 LATENCIES = ("command_latency", "measurement_latency")
@@ -383,6 +399,144 @@ def _linearisation_parameters(info, parameters, fmu_path):
         params["noise_on"] = False
     params.update({key: 0 for key in LATENCIES if key in info.variables})
     return params, latency
+
+
+@dataclass(frozen=True, eq=False)
+class WallLaw:
+    """The abdominal wall (AbdominalWall FMU) linearised at rest about a tool through the trocar.
+
+    The FMU's force on the tool at its point nearest the trocar is ``f = -k_wall e - c_wall v_lat - f_ax u``,
+    ``f_ax = f_seal tanh(v_ax / v_seal) + c_seal v_ax``; at rest (``e = 0``, no velocity) its first-order part
+    is ``df = -k_wall P dp - (c_wall P + r_ax u u^T) dv`` with ``P = I - u u^T``, ``dp``, ``dv`` the
+    displacement and velocity of the tool point at the trocar and ``r_ax = f_seal / v_seal + c_seal`` the
+    seal's slope at zero speed (its tanh-smoothed Coulomb friction read as a viscous one, valid for axial
+    speeds well below ``v_seal``). The trocar is held at rest (no breathing).
+
+    Attributes
+    ----------
+    stiffness : float
+        ``k_wall`` (N/m).
+    damping : float
+        ``c_wall`` (N s/m).
+    axial_damping : float
+        ``r_ax`` (N s/m).
+    trocar : numpy.ndarray, shape (3,)
+        The trocar point at rest (m).
+    """
+
+    stiffness: float
+    damping: float
+    axial_damping: float
+    trocar: np.ndarray
+
+
+def wall_law(scenario, fmu_path=None):
+    """The scenario's abdominal wall as a :class:`WallLaw`, or None with ``patient.wall = false``.
+
+    Parameters
+    ----------
+    scenario : rcm_cosim.scenario.Scenario
+    fmu_path : path-like or None
+        The AbdominalWall FMU whose start values fill what the scenario leaves unset (``c_seal``,
+        ``v_seal``); default the built one.
+
+    Returns
+    -------
+    WallLaw or None
+    """
+    if not scenario.patient.wall:
+        return None
+    info = describe(ensure_fmus()["AbdominalWall"] if fmu_path is None else fmu_path)
+    values = {n: v.start for n, v in info.variables.items() if v.causality == "parameter"}
+    values.update(wall_parameters(scenario))
+    values = {n: float(v) for n, v in values.items() if n != "wall_on"}  # start values are text
+    if not values["v_seal"] > 0:
+        raise ValueError(f"{scenario.source}: the wall's v_seal = {values['v_seal']} m/s must be > 0")
+    return WallLaw(stiffness=float(values["k_wall"]), damping=float(values["c_wall"]),
+                   axial_damping=float(values["f_seal"]) / float(values["v_seal"]) + float(values["c_seal"]),
+                   trocar=np.array([float(values[f"trocar_point[{i}]"]) for i in (1, 2, 3)]))
+
+
+@dataclass(frozen=True, eq=False)
+class WallCoupling:
+    """The wall's linearised force on the arm at a configuration (:func:`wall_coupling`).
+
+    Attributes
+    ----------
+    law : WallLaw
+    s_wall : float
+        Distance of the trocar from the tip along the tool (m).
+    F_q : numpy.ndarray, shape (3, 7)
+        ``d f_wall / d q`` (N/rad).
+    F_qd : numpy.ndarray, shape (3, 7)
+        ``d f_wall / d qd`` (N s/rad).
+    """
+
+    law: WallLaw
+    s_wall: float
+    F_q: np.ndarray
+    F_qd: np.ndarray
+
+
+def wall_coupling(robot, q0, wall, tol=1e-4):
+    """Where the wall acts and its linearised force in joint coordinates at ``q0``.
+
+    Parameters
+    ----------
+    robot : rcm_cosim.model.robot.Robot
+        Same tool length as the plant.
+    q0 : array_like, shape (7,)
+        Joint angles (rad) with the tool through ``wall.trocar``.
+    wall : WallLaw
+    tol : float
+        Largest distance of the tool line from the trocar accepted (m).
+
+    Returns
+    -------
+    WallCoupling
+
+    Raises
+    ------
+    ValueError
+        If the tool line misses the trocar by more than ``tol`` or the trocar is beyond the tool's ends.
+    """
+    kin = rb.kinematics(robot, robot.new_data(), q0)
+    L = robot.tool_length
+    u = kin.u / np.linalg.norm(kin.u)
+    w = wall.trocar - kin.p_tip
+    s = float(abs(u @ w))
+    miss = float(np.linalg.norm(w - (u @ w) * u))
+    if miss > tol or s > L:
+        raise ValueError(f"the tool at q0 = {fmt(q0)} rad passes {miss:.3g} m from the trocar {fmt(wall.trocar)} m "
+                         f"at {s:.4g} m from the tip (tool {L} m): the wall is linearised about a tool through it")
+    # the tool point s from the tip, as the arm FMU applies f_wall: (1 - s/L) J_tip + (s/L) J_flange
+    J_w = (1.0 - s / L) * kin.J_tip[:3] + (s / L) * kin.J_flange[:3]
+    P = np.eye(3) - np.outer(u, u)
+    return WallCoupling(law=wall, s_wall=s, F_q=-wall.stiffness * P @ J_w,
+                        F_qd=-(wall.damping * P + wall.axial_damping * np.outer(u, u)) @ J_w)
+
+
+def _close_wall(model, f, x0, u0, A, wall, name):
+    """``A`` with the wall's linearised force fed back through the FMU's ``f_wall`` input (:func:`linearise_fmu`).
+
+    ``wall`` is a :class:`WallCoupling`; the force enters the dynamics linearly, so the central
+    difference of 1 N is exact up to rounding."""
+    s_wall, F_q, F_qd = wall.s_wall, wall.F_q, wall.F_qd
+    names = [f"f_wall[{i}]" for i in (1, 2, 3)]
+    if any(n not in model.info.variables for n in names + ["s_wall"]):
+        raise ValueError(f"{name} has no f_wall/s_wall inputs: the wall cannot be closed around it")
+
+    def with_force(j, h):
+        t = model.next_event if math.isfinite(model.next_event) else model.time
+        model.set({**{n: (h if i == j else 0.0) for i, n in enumerate(names)}, "s_wall": s_wall}, t)
+        return f(x0, u0)
+
+    G = np.column_stack([(with_force(j, 1.0) - with_force(j, -1.0)) / 2.0 for j in range(3)])
+    with_force(0, 0.0)
+    A = A.copy()
+    A[:, :NJ] += G @ F_q
+    A[:, NJ:2 * NJ] += G @ F_qd
+    return A
 
 
 def task_jacobian(robot, q0):
@@ -633,7 +787,7 @@ def arm_fmu_name(scenario):
     return ARM_FMUS[profile]
 
 
-def from_scenario(scenario, fmu_path=None, q0=None):
+def from_scenario(scenario, fmu_path=None, q0=None, with_wall=False):
     """Servo model of a scenario's arm at its start configuration, from its arm FMU.
 
     Parameters
@@ -644,14 +798,28 @@ def from_scenario(scenario, fmu_path=None, q0=None):
         LWR4plusElastic for ``plant.profile = "lwr4plus"``).
     q0 : array_like or None
         Linearisation point; default :func:`start_configuration`.
+    with_wall : bool
+        Close the scenario's abdominal wall (``patient.wall``) around the arm (:func:`wall_law`,
+        :func:`wall_coupling`). Off by default for now: with it the predicted critical gain factor moves
+        further from the co-simulated one (6.47x against 5.38-5.45x at the packaged weights, 3.13x against
+        2.44-2.47x at the earlier ones; without it 6.14x and 2.42x), mostly through the seal's Coulomb
+        friction read at rest, and the packaged weights' phase margins fall below 45 deg (docs/design.md,
+        "The gain-boundary cross-check").
 
     Returns
     -------
     ServoModel
+        The FMU's FRI latencies are the scenario's (``plant.command_latency``, ``plant.measurement_latency``),
+        its link set the nominal one (the analyst does not know the mismatch), noise off.
     """
     if fmu_path is None:
         fmu_path = ensure_fmus()[arm_fmu_name(scenario)]
     q0 = start_configuration(scenario) if q0 is None else np.asarray(q0, dtype=float)
-    params = lwr_parameters(scenario)  # as closedloop.build_system
-    joint = linearise_fmu(fmu_path, q0, params)
-    return servo_model(joint, rb.load(scenario.tool_length))
+    params = lwr_parameters(scenario)  # as closedloop.build_system, with the nominal link set (no mismatch)
+    if arm_fmu_name(scenario) == "LWR4plusElastic":  # the FRI latencies are configuration the analyst knows
+        params.update({key: getattr(scenario.plant, key) for key in LATENCIES})
+    robot = rb.load(scenario.tool_length)
+    law = wall_law(scenario) if with_wall else None
+    wall = None if law is None else wall_coupling(robot, q0, law)
+    joint = linearise_fmu(fmu_path, q0, params, wall=wall)
+    return servo_model(joint, robot)
