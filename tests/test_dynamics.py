@@ -39,6 +39,9 @@ TOL_JAC = 1e-12  # m/rad, analytic tip Jacobian vs Pinocchio's
 H_FD = 1e-6  # rad
 TOL_FD = 1e-9  # m/rad
 
+REL_FD = 1e-10  # forward dynamics (articulated-body algorithm) against Pinocchio's aba and the mass-matrix route
+LINKS_DOUBLES = 2 * NJ * (1 + 3 + 6) + 2 * NJ  # sizeof(LwrLinks) / sizeof(double): link and joint-frame m, h, J; cos/sin alpha
+
 _VEC = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
 
 
@@ -70,6 +73,10 @@ def _compile(out_dir: Path, params_c: str | None = None) -> ctypes.CDLL:
         fn.restype = None
     lib.lwr_forward_dynamics.argtypes = [_VEC] * 5
     lib.lwr_forward_dynamics.restype = ctypes.c_int
+    lib.lwr_links_nominal.argtypes = [_VEC]
+    lib.lwr_links_nominal.restype = None
+    lib.lwr_forward_dynamics_tool.argtypes = [_VEC] * 5 + [ctypes.c_void_p, _VEC]
+    lib.lwr_forward_dynamics_tool.restype = ctypes.c_int
     return lib
 
 
@@ -113,6 +120,16 @@ class Dyn:
         out = np.zeros(NJ)
         self.lib.lwr_coriolis(np.ascontiguousarray(q, float), np.ascontiguousarray(qd, float), out)
         return out
+
+    def forward_dynamics_tool(self, q, qd, tau, g, f_tip, tip_offset, f_wall, wall_offset):
+        """lwr_forward_dynamics_tool with the nominal links and forces at two points of the flange z axis."""
+        links = np.zeros(LINKS_DOUBLES)
+        self.lib.lwr_links_nominal(links)
+        ext = np.array([*f_tip, tip_offset, *f_wall, wall_offset], float)  # LwrToolForces
+        qdd = np.zeros(NJ)
+        rc = self.lib.lwr_forward_dynamics_tool(links, *(np.ascontiguousarray(x, float) for x in (q, qd, tau, g)),
+                                                ext.ctypes.data, qdd)
+        return rc, qdd
 
     def forward_dynamics(self, q, qd, tau, g):
         qdd = np.zeros(NJ)
@@ -158,18 +175,18 @@ def _with_gravity(model, g):
     return model
 
 
-def _check_all(states, ours, theirs, floor, what):
-    """Assert |ours - theirs| <= REL |theirs| + floor at every state; the message names the worst state."""
+def _check_all(states, ours, theirs, floor, what, rel=REL):
+    """Assert |ours - theirs| <= rel |theirs| + floor at every state; the message names the worst state."""
     worst, worst_k, worst_ratio = 0.0, -1, 0.0
     for k, s in enumerate(states):
         a, b = ours(s), theirs(s)
         assert np.all(np.isfinite(a)), f"{what}: non-finite result at state {k}: {a}"
         err = float(np.linalg.norm(a - b))
-        ratio = err / (REL * np.linalg.norm(b) + floor)
+        ratio = err / (rel * np.linalg.norm(b) + floor)
         if ratio > worst_ratio:
             worst, worst_k, worst_ratio = err, k, ratio
     assert worst_ratio <= 1.0, (f"{what}: error {worst:.3e} at state {worst_k} exceeds "
-                                f"{REL:g} relative + {floor:g} (q = {states[worst_k]['q']})")
+                                f"{rel:g} relative + {floor:g} (q = {states[worst_k]['q']})")
 
 
 def test_mass_matrix_matches_crba(dyn, pin_model, states):
@@ -204,19 +221,64 @@ def test_torques_match_pinocchio(dyn, pin_model, states, name):
     _check_all(states, lambda s: ours(dyn, s), lambda s: theirs(model, data, s), FLOOR_TORQUE, name)
 
 
-def test_forward_dynamics_matches_aba(dyn, pin_model, states):
-    model = pin_model.copy()
-    data = model.createData()
-
+def _ours_fd(dyn):
     def ours(s):
         rc, qdd = dyn.forward_dynamics(s["q"], s["qd"], s["tau"], s["g"])
         assert rc == 0, f"lwr_forward_dynamics returned {rc} at q = {s['q']}"
         return qdd
+    return ours
+
+
+def test_forward_dynamics_matches_aba(dyn, pin_model, states):
+    model = pin_model.copy()
+    data = model.createData()
 
     def theirs(s):
         return pin.aba(_with_gravity(model, s["g"]), data, s["q"], s["qd"], s["tau"])
 
-    _check_all(states, ours, theirs, FLOOR_ACCEL, "forward dynamics")
+    _check_all(states, _ours_fd(dyn), theirs, FLOOR_ACCEL, "forward dynamics", rel=REL_FD)
+
+
+def test_forward_dynamics_matches_mass_matrix_route(dyn, states):
+    """The articulated-body result against our own mass matrix (CRBA) and Newton-Euler bias, solved by numpy."""
+    def theirs(s):
+        bias = dyn.rnea(s["q"], s["qd"], np.zeros(NJ), s["g"])
+        return np.linalg.solve(dyn.mass_matrix(s["q"]), s["tau"] - bias)
+
+    _check_all(states, _ours_fd(dyn), theirs, FLOOR_ACCEL, "forward dynamics vs M^-1 (tau - b)", rel=REL_FD)
+
+
+def test_forward_dynamics_with_tool_forces_matches_aba(dyn, pin_model, states):
+    """Forces at the tip and at a wall point of the flange z axis, as a wrench inside the recursion, against
+    Pinocchio's aba with tau + J_tip^T f_tip + J_wall^T f_wall (Pinocchio's frame Jacobians)."""
+    rng = np.random.default_rng(7)
+    model = pin_model.copy()
+    fid = model.getFrameId("flange")
+    flange = model.frames[fid]
+    wall_offset = 0.3 * LWR4PLUS.tool_length
+    wall = flange.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, wall_offset]))
+    model.addFrame(pin.Frame("wall", flange.parentJoint, fid, wall, pin.FrameType.OP_FRAME))
+    data = model.createData()
+    tid, wid = model.getFrameId("tip"), model.getFrameId("wall")
+    forces = {id(s): (rng.normal(scale=20.0, size=3), rng.normal(scale=20.0, size=3)) for s in states}
+
+    def ours(s):
+        f_tip, f_wall = forces[id(s)]
+        rc, qdd = dyn.forward_dynamics_tool(s["q"], s["qd"], s["tau"], s["g"], f_tip, LWR4PLUS.tool_length,
+                                            f_wall, wall_offset)
+        assert rc == 0
+        return qdd
+
+    def theirs(s):
+        f_tip, f_wall = forces[id(s)]
+        pin.computeJointJacobians(model, data, s["q"])
+        pin.updateFramePlacements(model, data)
+        J_tip = pin.getFrameJacobian(model, data, tid, pin.LOCAL_WORLD_ALIGNED)[:3]
+        J_wall = pin.getFrameJacobian(model, data, wid, pin.LOCAL_WORLD_ALIGNED)[:3]
+        tau = s["tau"] + J_tip.T @ f_tip + J_wall.T @ f_wall
+        return pin.aba(_with_gravity(model, s["g"]), data, s["q"], s["qd"], tau)
+
+    _check_all(states, ours, theirs, FLOOR_ACCEL, "forward dynamics with tool forces", rel=REL_FD)
 
 
 def test_flange_and_tip_match_pinocchio(dyn, pin_model, states):

@@ -98,20 +98,78 @@ static sym3 sym_rot(const joint_geom *g, const sym3 *J)
     return o;
 }
 
+/* Plane rotations: R x, R^T x for R = Rz(c, s) and R = Rx(c, s). */
+static vec3 rz(double c, double s, vec3 x) { return v3(c * x.x - s * x.y, s * x.x + c * x.y, x.z); }
+static vec3 rz_t(double c, double s, vec3 x) { return v3(c * x.x + s * x.y, -s * x.x + c * x.y, x.z); }
+static vec3 rx(double c, double s, vec3 x) { return v3(x.x, c * x.y - s * x.z, s * x.y + c * x.z); }
+static vec3 rx_t(double c, double s, vec3 x) { return v3(x.x, c * x.y + s * x.z, -s * x.y + c * x.z); }
+
+/* R J R^T for symmetric J and R = Rz(c, s), R = Rx(c, s) (the two halves of sym_rot). */
+static sym3 sym_rz(double C, double S, const sym3 *J)
+{
+    const double CC = C * C, SS = S * S, CS = C * S;
+    sym3 o;
+    o.xx = CC * J->xx - 2.0 * CS * J->xy + SS * J->yy;
+    o.yy = SS * J->xx + 2.0 * CS * J->xy + CC * J->yy;
+    o.zz = J->zz;
+    o.xy = CS * (J->xx - J->yy) + (CC - SS) * J->xy;
+    o.xz = C * J->xz - S * J->yz;
+    o.yz = S * J->xz + C * J->yz;
+    return o;
+}
+
+static sym3 sym_rx(double c, double s, const sym3 *J)
+{
+    const double cc = c * c, ss = s * s, cs = c * s;
+    sym3 o;
+    o.xx = J->xx;
+    o.yy = cc * J->yy - 2.0 * cs * J->yz + ss * J->zz;
+    o.zz = ss * J->yy + 2.0 * cs * J->yz + cc * J->zz;
+    o.xy = c * J->xy - s * J->xz;
+    o.xz = s * J->xy + c * J->xz;
+    o.yz = cs * (J->yy - J->zz) + (cc - ss) * J->yz;
+    return o;
+}
+
+/* Joint i's geometry from the trig of its theta (ct, st) and alpha (ca, sa). */
+static void joint_fill(joint_geom *p, int i, double ct, double st, double ca, double sa)
+{
+    p->ct = ct;
+    p->st = st;
+    p->ca = ca;
+    p->sa = sa;
+    p->z = v3(0.0, sa, ca);
+    p->r = v3(LWR_DH_A[i], LWR_DH_D[i] * sa, LWR_DH_D[i] * ca);
+    p->v = cross(p->z, p->r);
+}
+
 /* Joint geometry at q; ca, sa: cos and sin of the DH alphas (NULL: computed here). */
 static void geometry_trig(const double q[LWR_NJ], const double *ca, const double *sa, joint_geom g[LWR_NJ])
 {
     int i;
     for (i = 0; i < LWR_NJ; ++i) {
         const double th = q[i] + LWR_DH_THETA[i];
-        joint_geom *p = &g[i];
-        p->ct = cos(th);
-        p->st = sin(th);
-        p->ca = ca != NULL ? ca[i] : cos(LWR_DH_ALPHA[i]);
-        p->sa = sa != NULL ? sa[i] : sin(LWR_DH_ALPHA[i]);
-        p->z = v3(0.0, p->sa, p->ca);
-        p->r = v3(LWR_DH_A[i], LWR_DH_D[i] * p->sa, LWR_DH_D[i] * p->ca);
-        p->v = cross(p->z, p->r);
+        joint_fill(&g[i], i, cos(th), sin(th), ca != NULL ? ca[i] : cos(LWR_DH_ALPHA[i]),
+                   sa != NULL ? sa[i] : sin(LWR_DH_ALPHA[i]));
+    }
+}
+
+/* Geometry from a pose's trig and the link set's alphas. */
+static void geometry_pose(const LwrLinks *L, const LwrPose *P, joint_geom g[LWR_NJ])
+{
+    int i;
+    for (i = 0; i < LWR_NJ; ++i) {
+        joint_fill(&g[i], i, P->cos_theta[i], P->sin_theta[i], L->cos_alpha[i], L->sin_alpha[i]);
+    }
+}
+
+void lwr_pose(const double q[LWR_NJ], LwrPose *out)
+{
+    int i;
+    for (i = 0; i < LWR_NJ; ++i) {
+        const double th = q[i] + LWR_DH_THETA[i];
+        out->cos_theta[i] = cos(th);
+        out->sin_theta[i] = sin(th);
     }
 }
 
@@ -121,6 +179,33 @@ static void geometry(const double q[LWR_NJ], joint_geom g[LWR_NJ]) { geometry_tr
 static void geometry_links(const LwrLinks *L, const double q[LWR_NJ], joint_geom g[LWR_NJ])
 {
     geometry_trig(q, L->cos_alpha, L->sin_alpha, g);
+}
+
+/* Link i (frame F_i, about origin i) in its joint frame J_i (about origin i-1), where F_i sits at
+ * s = (a_i, 0, d_i) with rotation Q = Rx(alpha_i): h' = Q h + m s, J' = Q J Q^T + 2 (s.hr) E - s hr^T -
+ * hr s^T + m (|s|^2 E - s s^T), hr = Q h (the origin shift of crba_geom). */
+static void joint_link(int i, double ca, double sa, const LwrLink *k, LwrLink *out)
+{
+    const vec3 s = v3(LWR_DH_A[i], 0.0, LWR_DH_D[i]);
+    const double m = k->m;
+    sym3 J;
+    vec3 hr;
+    double sh, ss;
+    J.xx = k->J[0], J.yy = k->J[1], J.zz = k->J[2], J.xy = k->J[3], J.xz = k->J[4], J.yz = k->J[5];
+    J = sym_rx(ca, sa, &J);
+    hr = rx(ca, sa, v3(k->h[0], k->h[1], k->h[2]));
+    sh = dot(s, hr);
+    ss = dot(s, s);
+    out->m = m;
+    out->h[0] = hr.x + m * s.x;
+    out->h[1] = hr.y + m * s.y;
+    out->h[2] = hr.z + m * s.z;
+    out->J[0] = J.xx + 2.0 * (sh - s.x * hr.x) + m * (ss - s.x * s.x);
+    out->J[1] = J.yy + 2.0 * (sh - s.y * hr.y) + m * (ss - s.y * s.y);
+    out->J[2] = J.zz + 2.0 * (sh - s.z * hr.z) + m * (ss - s.z * s.z);
+    out->J[3] = J.xy - s.x * hr.y - hr.x * s.y - m * s.x * s.y;
+    out->J[4] = J.xz - s.x * hr.z - hr.x * s.z - m * s.x * s.z;
+    out->J[5] = J.yz - s.y * hr.z - hr.y * s.z - m * s.y * s.z;
 }
 
 void lwr_links_make(const double *mass, const double *com, const double *inertia, LwrLinks *out)
@@ -145,6 +230,7 @@ void lwr_links_make(const double *mass, const double *com, const double *inertia
         k->J[3] = I[3] - mi * c[0] * c[1];
         k->J[4] = I[4] - mi * c[0] * c[2];
         k->J[5] = I[5] - mi * c[1] * c[2];
+        joint_link(i, out->cos_alpha[i], out->sin_alpha[i], k, &out->joint[i]);
     }
 }
 
@@ -298,6 +384,251 @@ static void crba_geom(const LwrLinks *L, const joint_geom g[LWR_NJ], double M[LW
     }
 }
 
+/* ---- articulated-body forward dynamics (Featherstone's ABA, O(n)) ----
+ * Featherstone, Rigid Body Dynamics Algorithms (2008), table 7.1. Spatial motion vectors are (angular;
+ * linear), force vectors (moment; force). Here each link's quantities are in its JOINT frame J_i =
+ * F_{i-1} Rz(theta_i): origin i-1, z along joint i's axis, so the motion subspace is S = (e_z; 0) and
+ * S^T I S, I S, S^T f are picks of components, not products. Link i's frame is F_i = J_i Tz(d) Tx(a)
+ * Rx(alpha): its origin is p_i = (a_i, 0, d_i) in J_i and its rotation Q_i = Rx(alpha_i), so J_{i+1}
+ * sits at p_i in J_i with rotation E = Q_i Rz(theta_{i+1}). The link inertias in the joint frames are
+ * constant (LwrLinks.joint, made once by lwr_links_make). */
+
+/* Where joint frame i sits in joint frame i-1 (the base frame for i = 0): rotation E = Rx(ca, sa) Rz(ct, st)
+ * (ct, st of theta_i; ca, sa of the parent link's alpha_{i-1}) and origin p = (a_{i-1}, 0, d_{i-1}). */
+typedef struct {
+    double ct, st, ca, sa;
+    vec3 p;
+} jframe;
+
+/* General 3x3 matrix, row-major. */
+typedef struct {
+    double a[3][3];
+} mat3;
+
+/* A symmetric 6x6 articulated inertia [[A, B], [B^T, C]] (A, C symmetric). */
+typedef struct {
+    sym3 A;
+    mat3 B;
+    sym3 C;
+} inertia6;
+
+static vec3 row(const mat3 *B, int r) { return v3(B->a[r][0], B->a[r][1], B->a[r][2]); }
+static vec3 col(const mat3 *B, int c) { return v3(B->a[0][c], B->a[1][c], B->a[2][c]); }
+static void set_row(mat3 *B, int r, vec3 x) { B->a[r][0] = x.x, B->a[r][1] = x.y, B->a[r][2] = x.z; }
+static void set_col(mat3 *B, int c, vec3 x) { B->a[0][c] = x.x, B->a[1][c] = x.y, B->a[2][c] = x.z; }
+
+/* E B E^T for E = Q Rz = Rx(ca, sa) Rz(ct, st): columns, then rows, through Rz and then Rx. */
+static mat3 mat_rot_e(double ct, double st, double ca, double sa, const mat3 *B)
+{
+    mat3 W, o;
+    int k;
+    for (k = 0; k < 3; ++k) {
+        set_col(&W, k, rx(ca, sa, rz(ct, st, col(B, k))));
+    }
+    for (k = 0; k < 3; ++k) {
+        set_row(&o, k, rx(ca, sa, rz(ct, st, row(&W, k))));
+    }
+    return o;
+}
+
+/* (A w + B v; B^T w + C v) for a motion with zero z components (w.z = v.z = 0), as c = v x (e_z qd) is. */
+static void inertia_mul_xy(const inertia6 *I, vec3 w, vec3 v, vec3 *n, vec3 *f)
+{
+    const sym3 *A = &I->A, *C = &I->C;
+    const mat3 *B = &I->B;
+    *n = v3(A->xx * w.x + A->xy * w.y + B->a[0][0] * v.x + B->a[0][1] * v.y,
+            A->xy * w.x + A->yy * w.y + B->a[1][0] * v.x + B->a[1][1] * v.y,
+            A->xz * w.x + A->yz * w.y + B->a[2][0] * v.x + B->a[2][1] * v.y);
+    *f = v3(B->a[0][0] * w.x + B->a[1][0] * w.y + C->xx * v.x + C->xy * v.y,
+            B->a[0][1] * w.x + B->a[1][1] * w.y + C->xy * v.x + C->yy * v.y,
+            B->a[0][2] * w.x + B->a[1][2] * w.y + C->xz * v.x + C->yz * v.y);
+}
+
+/* A rigid link's spatial inertia: A = J, B = [h]x, C = m E. */
+static void inertia_rigid(const LwrLink *k, inertia6 *I)
+{
+    const double *h = k->h;
+    I->A.xx = k->J[0], I->A.yy = k->J[1], I->A.zz = k->J[2];
+    I->A.xy = k->J[3], I->A.xz = k->J[4], I->A.yz = k->J[5];
+    I->B.a[0][0] = 0.0, I->B.a[0][1] = -h[2], I->B.a[0][2] = h[1];
+    I->B.a[1][0] = h[2], I->B.a[1][1] = 0.0, I->B.a[1][2] = -h[0];
+    I->B.a[2][0] = -h[1], I->B.a[2][1] = h[0], I->B.a[2][2] = 0.0;
+    I->C.xx = I->C.yy = I->C.zz = k->m;
+    I->C.xy = I->C.xz = I->C.yz = 0.0;
+}
+
+/* P += X^T Ia X, child (joint frame i) to parent (joint frame i-1): rotate each block by E = Q Rz, then move
+ * the origin from the child's (at p in the parent) to the parent's. With T = [[E, 0], [-[p]x, E]] the
+ * moved inertia is T^T I T = [[A + K + K^T - [p]x C [p]x, B'], [B'^T, C]], B' = B + [p]x C, K = [p]x B^T;
+ * as K - [p]x C [p]x = [p]x B'^T, A' = A + K^T + [p]x B'^T (three cross products per column). */
+static void inertia_to_parent(const jframe *e, const inertia6 *Ia, inertia6 *P)
+{
+    const vec3 p = e->p;
+    sym3 A, C;
+    mat3 B, K, N;
+    vec3 bt[3];
+    int j, k;
+    A = sym_rz(e->ct, e->st, &Ia->A);
+    A = sym_rx(e->ca, e->sa, &A);
+    C = sym_rz(e->ct, e->st, &Ia->C);
+    C = sym_rx(e->ca, e->sa, &C);
+    B = mat_rot_e(e->ct, e->st, e->ca, e->sa, &Ia->B);
+    for (k = 0; k < 3; ++k) {
+        const vec3 ck = sym_mul(&C, v3(k == 0, k == 1, k == 2));
+        const vec3 bk = row(&B, k); /* column k of B^T */
+        set_col(&K, k, cross(p, bk));
+        bt[k] = add(col(&B, k), cross(p, ck)); /* column k of B' */
+    }
+    for (k = 0; k < 3; ++k) {
+        set_col(&B, k, bt[k]);
+    }
+    for (k = 0; k < 3; ++k) {
+        set_col(&N, k, cross(p, row(&B, k))); /* [p]x B'^T, column k = p x (row k of B') */
+    }
+    P->A.xx += A.xx + K.a[0][0] + N.a[0][0];
+    P->A.yy += A.yy + K.a[1][1] + N.a[1][1];
+    P->A.zz += A.zz + K.a[2][2] + N.a[2][2];
+    P->A.xy += A.xy + K.a[1][0] + N.a[0][1];
+    P->A.xz += A.xz + K.a[2][0] + N.a[0][2];
+    P->A.yz += A.yz + K.a[2][1] + N.a[1][2];
+    P->C.xx += C.xx, P->C.yy += C.yy, P->C.zz += C.zz, P->C.xy += C.xy, P->C.xz += C.xz, P->C.yz += C.yz;
+    for (j = 0; j < 3; ++j) {
+        for (k = 0; k < 3; ++k) {
+            P->B.a[j][k] += B.a[j][k];
+        }
+    }
+}
+
+/* I -= U U^T / D, U = (ua; ul). */
+static void inertia_sub_outer(inertia6 *I, vec3 ua, vec3 ul, double D)
+{
+    const vec3 sa = scale(ua, 1.0 / D), sl = scale(ul, 1.0 / D);
+    I->A.xx -= ua.x * sa.x, I->A.yy -= ua.y * sa.y, I->A.zz -= ua.z * sa.z;
+    I->A.xy -= ua.x * sa.y, I->A.xz -= ua.x * sa.z, I->A.yz -= ua.y * sa.z;
+    I->C.xx -= ul.x * sl.x, I->C.yy -= ul.y * sl.y, I->C.zz -= ul.z * sl.z;
+    I->C.xy -= ul.x * sl.y, I->C.xz -= ul.x * sl.z, I->C.yz -= ul.y * sl.z;
+    set_row(&I->B, 0, add(row(&I->B, 0), scale(ul, -sa.x)));
+    set_row(&I->B, 1, add(row(&I->B, 1), scale(ul, -sa.y)));
+    set_row(&I->B, 2, add(row(&I->B, 2), scale(ul, -sa.z)));
+}
+
+/* A motion (w; v) of the parent's joint frame in the child's: w' = E^T w, v' = E^T (v + w x p). */
+static void motion_to_child(const jframe *e, vec3 *w, vec3 *v)
+{
+    const vec3 vp = add(*v, cross(*w, e->p));
+    *w = rz_t(e->ct, e->st, rx_t(e->ca, e->sa, *w));
+    *v = rz_t(e->ct, e->st, rx_t(e->ca, e->sa, vp));
+}
+
+/* A force (n; f) of the child's joint frame in the parent's: f' = E f, n' = E n + p x f'. */
+static void force_to_parent(const jframe *e, vec3 n, vec3 f, vec3 *np, vec3 *fp)
+{
+    const vec3 fe = rx(e->ca, e->sa, rz(e->ct, e->st, f));
+    *np = add(*np, add(rx(e->ca, e->sa, rz(e->ct, e->st, n)), cross(e->p, fe)));
+    *fp = add(*fp, fe);
+}
+
+/* The joint frames at pose P (see jframe). */
+static void joint_frames(const LwrLinks *L, const LwrPose *P, jframe e[LWR_NJ])
+{
+    int i;
+    for (i = 0; i < LWR_NJ; ++i) {
+        e[i].ct = P->cos_theta[i];
+        e[i].st = P->sin_theta[i];
+        e[i].ca = i > 0 ? L->cos_alpha[i - 1] : 1.0;
+        e[i].sa = i > 0 ? L->sin_alpha[i - 1] : 0.0;
+        e[i].p = i > 0 ? v3(LWR_DH_A[i - 1], 0.0, LWR_DH_D[i - 1]) : v3(0.0, 0.0, 0.0);
+    }
+}
+
+/* The tool forces as a wrench (n; f) on link 7 in joint frame 7: they act at the points at tip_offset and
+ * wall_offset along the flange z axis Rx(alpha_7) e_z from the flange origin (a_7, 0, d_7). */
+static void tool_wrench(const LwrLinks *L, const jframe e[LWR_NJ], const LwrToolForces *ext, vec3 *n, vec3 *f)
+{
+    const int l = LWR_NJ - 1;
+    const vec3 o = v3(LWR_DH_A[l], 0.0, LWR_DH_D[l]), z = v3(0.0, -L->sin_alpha[l], L->cos_alpha[l]);
+    vec3 fa = v3(ext->f_tip[0], ext->f_tip[1], ext->f_tip[2]);
+    vec3 fb = v3(ext->f_wall[0], ext->f_wall[1], ext->f_wall[2]);
+    vec3 zero = v3(0.0, 0.0, 0.0);
+    int i;
+    for (i = 0; i < LWR_NJ; ++i) { /* base -> joint frame 7: the rotations of motion_to_child */
+        vec3 va = zero, vb = zero;
+        motion_to_child(&e[i], &fa, &va);
+        motion_to_child(&e[i], &fb, &vb);
+    }
+    *f = add(fa, fb);
+    *n = add(cross(add(o, scale(z, ext->tip_offset)), fa), cross(add(o, scale(z, ext->wall_offset)), fb));
+}
+
+/* Featherstone's articulated-body algorithm (RBDA table 7.1) in joint frames at pose P: qdd from tau,
+ * gravity and the tool forces ext (NULL: none). Returns 1 if a joint's articulated inertia D_i = S^T IA S
+ * is not positive (the mass matrix is then not positive definite) or not finite, else 0. */
+static int aba_pose(const LwrLinks *L, const LwrPose *P, const double qd[LWR_NJ], const double tau[LWR_NJ],
+                    const double gravity[3], const LwrToolForces *ext, double qdd[LWR_NJ])
+{
+    jframe e[LWR_NJ];
+    inertia6 IA[LWR_NJ];
+    vec3 cw[LWR_NJ], cl[LWR_NJ], pn[LWR_NJ], pf[LWR_NJ], Ua[LWR_NJ], Ul[LWR_NJ];
+    double D[LWR_NJ], u[LWR_NJ];
+    vec3 w = v3(0.0, 0.0, 0.0), v = w, aw = w, al = v3(-gravity[0], -gravity[1], -gravity[2]);
+    int i;
+
+    joint_frames(L, P, e);
+    /* Outward: velocities, c = v x (e_z qd), bias forces p = v x* I v with I v = (J w + h x v; m v + w x h). */
+    for (i = 0; i < LWR_NJ; ++i) {
+        const LwrLink *k = &L->joint[i];
+        const vec3 h = v3(k->h[0], k->h[1], k->h[2]);
+        sym3 J;
+        vec3 hn, hf;
+        motion_to_child(&e[i], &w, &v);
+        w.z += qd[i];
+        cw[i] = v3(w.y * qd[i], -w.x * qd[i], 0.0);
+        cl[i] = v3(v.y * qd[i], -v.x * qd[i], 0.0);
+        J.xx = k->J[0], J.yy = k->J[1], J.zz = k->J[2], J.xy = k->J[3], J.xz = k->J[4], J.yz = k->J[5];
+        hn = add(sym_mul(&J, w), cross(h, v));
+        hf = add(scale(v, k->m), cross(w, h));
+        pn[i] = add(cross(w, hn), cross(v, hf));
+        pf[i] = cross(w, hf);
+        inertia_rigid(k, &IA[i]);
+    }
+    if (ext != NULL) {
+        vec3 n, f;
+        tool_wrench(L, e, ext, &n, &f);
+        pn[LWR_NJ - 1] = add(pn[LWR_NJ - 1], scale(n, -1.0));
+        pf[LWR_NJ - 1] = add(pf[LWR_NJ - 1], scale(f, -1.0));
+    }
+    /* Inward: U = IA S, D = S^T U, u = tau - S^T p, then the articulated inertia and bias to the parent. */
+    for (i = LWR_NJ - 1; i >= 0; --i) {
+        const inertia6 *I = &IA[i];
+        Ua[i] = v3(I->A.xz, I->A.yz, I->A.zz);
+        Ul[i] = row(&I->B, 2);
+        D[i] = I->A.zz;
+        if (!(D[i] > 0.0) || !isfinite(D[i])) {
+            return 1;
+        }
+        u[i] = tau[i] - pn[i].z;
+        if (i > 0) {
+            const double ud = u[i] / D[i];
+            vec3 an, af;
+            inertia_sub_outer(&IA[i], Ua[i], Ul[i], D[i]);
+            inertia_mul_xy(&IA[i], cw[i], cl[i], &an, &af);
+            an = add(add(pn[i], an), scale(Ua[i], ud));
+            af = add(add(pf[i], af), scale(Ul[i], ud));
+            inertia_to_parent(&e[i], &IA[i], &IA[i - 1]);
+            force_to_parent(&e[i], an, af, &pn[i - 1], &pf[i - 1]);
+        }
+    }
+    /* Outward: accelerations from the base's -g (which stands in for gravity on every link). */
+    for (i = 0; i < LWR_NJ; ++i) {
+        motion_to_child(&e[i], &aw, &al);
+        aw = add(aw, cw[i]);
+        al = add(al, cl[i]);
+        qdd[i] = (u[i] - dot(Ua[i], aw) - dot(Ul[i], al)) / D[i];
+        aw.z += qdd[i];
+    }
+    return 0;
+}
+
 /* A frame in the base frame: origin o and rotation matrix columns x, y, z. */
 typedef struct {
     vec3 o, x, y, z;
@@ -431,48 +762,27 @@ int lwr_forward_dynamics_links(const LwrLinks *L, const double q[LWR_NJ], const 
     return lwr_forward_dynamics_tool(L, q, qd, tau, gravity, NULL, qdd);
 }
 
+int lwr_forward_dynamics_pose(const LwrLinks *L, const LwrPose *P, const double qd[LWR_NJ],
+                              const double tau[LWR_NJ], const double gravity[3], const LwrToolForces *ext,
+                              double qdd[LWR_NJ])
+{
+    return aba_pose(L, P, qd, tau, gravity, ext, qdd);
+}
+
+void lwr_gravity_pose(const LwrLinks *L, const LwrPose *P, const double gravity[3], double g_out[LWR_NJ])
+{
+    joint_geom g[LWR_NJ];
+    geometry_pose(L, P, g);
+    gravity_geom(L, g, gravity, g_out);
+}
+
 int lwr_forward_dynamics_tool(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
                               const double tau[LWR_NJ], const double gravity[3], const LwrToolForces *ext,
                               double qdd[LWR_NJ])
 {
-    joint_geom g[LWR_NJ];
-    double M[LWR_NJ * LWR_NJ], b[LWR_NJ], y[LWR_NJ];
-    int i, j, k;
-
-    geometry_links(L, q, g);
-    crba_geom(L, g, M);
-    rnea_geom(L, g, qd, zeros, gravity, ext, b);
-
-    /* In-place Cholesky M = C C^T (lower triangle). The negated test also rejects NaN. */
-    for (j = 0; j < LWR_NJ; ++j) {
-        double s = M[j * LWR_NJ + j];
-        for (k = 0; k < j; ++k)
-            s -= M[j * LWR_NJ + k] * M[j * LWR_NJ + k];
-        if (!(s > 0.0))
-            return 1;
-        s = sqrt(s);
-        M[j * LWR_NJ + j] = s;
-        for (i = j + 1; i < LWR_NJ; ++i) {
-            double t = M[i * LWR_NJ + j];
-            for (k = 0; k < j; ++k)
-                t -= M[i * LWR_NJ + k] * M[j * LWR_NJ + k];
-            M[i * LWR_NJ + j] = t / s;
-        }
-    }
-    /* L y = tau - b, then L^T qdd = y */
-    for (i = 0; i < LWR_NJ; ++i) {
-        double t = tau[i] - b[i];
-        for (k = 0; k < i; ++k)
-            t -= M[i * LWR_NJ + k] * y[k];
-        y[i] = t / M[i * LWR_NJ + i];
-    }
-    for (i = LWR_NJ - 1; i >= 0; --i) {
-        double t = y[i];
-        for (k = i + 1; k < LWR_NJ; ++k)
-            t -= M[k * LWR_NJ + i] * qdd[k];
-        qdd[i] = t / M[i * LWR_NJ + i];
-    }
-    return 0;
+    LwrPose P;
+    lwr_pose(q, &P);
+    return lwr_forward_dynamics_pose(L, &P, qd, tau, gravity, ext, qdd);
 }
 
 /* ---- the nominal table's links */
@@ -512,4 +822,53 @@ int lwr_forward_dynamics(const double q[LWR_NJ], const double qd[LWR_NJ], const 
     LwrLinks L;
     lwr_links_nominal(&L);
     return lwr_forward_dynamics_links(&L, q, qd, tau, gravity, qdd);
+}
+
+/* ---- joint limits, shared by the arm FMUs */
+
+double lwr_endstop_torque(int k, double q, double qd, double endstop_scale)
+{
+    const double ks = endstop_scale * LWR_SERVO_K[k];
+    const double ds = sqrt(endstop_scale) * LWR_SERVO_D[k];
+    double push;
+    if (q > LWR_Q_MAX[k]) {
+        push = ks * (q - LWR_Q_MAX[k]) + ds * qd;
+        return push > 0.0 ? -push : 0.0;
+    }
+    if (q < LWR_Q_MIN[k]) {
+        push = ks * (LWR_Q_MIN[k] - q) - ds * qd;
+        return push > 0.0 ? push : 0.0;
+    }
+    return 0.0;
+}
+
+void lwr_limit_flags(const double q[LWR_NJ], const double qd[LWR_NJ], int flags[LWR_NJ])
+{
+    int k;
+    for (k = 0; k < LWR_NJ; ++k) {
+        flags[k] = ((q[k] <= LWR_Q_MIN[k] || q[k] >= LWR_Q_MAX[k]) ? 1 : 0) | (fabs(qd[k]) > LWR_QD_MAX[k] ? 2 : 0);
+    }
+}
+
+void lwr_limit_indicators(const double q[LWR_NJ], const double qd[LWR_NJ], double z[2 * LWR_NJ])
+{
+    int k;
+    for (k = 0; k < LWR_NJ; ++k) {
+        z[k] = (q[k] - LWR_Q_MIN[k]) * (LWR_Q_MAX[k] - q[k]);
+        z[LWR_NJ + k] = LWR_QD_MAX[k] - fabs(qd[k]);
+    }
+}
+
+const LwrToolForces *lwr_tool_forces(const double f_tip[3], const double f_wall[3], double tool_length,
+                                     double wall_from_tip, LwrToolForces *out)
+{
+    int j, any = 0;
+    for (j = 0; j < 3; ++j) {
+        out->f_tip[j] = f_tip[j];
+        out->f_wall[j] = f_wall[j];
+        any |= f_tip[j] != 0.0 || f_wall[j] != 0.0;
+    }
+    out->tip_offset = tool_length;
+    out->wall_offset = tool_length - wall_from_tip;
+    return any ? out : NULL;
 }

@@ -22,12 +22,13 @@ typedef struct {
     double J[6];
 } LwrLink;
 
-/* A set of the 7 links' inertial parameters, with the cosines and sines of the table's DH alphas
- * (constants the recursions need at every call). */
+/* A set of the 7 links' inertial parameters, with the cosines and sines of the table's DH alphas and the
+ * links' parameters in their joint frames (constants the recursions need at every call). */
 typedef struct {
     LwrLink link[LWR_NJ];
     double cos_alpha[LWR_NJ];
     double sin_alpha[LWR_NJ];
+    LwrLink joint[LWR_NJ]; /* the same links in their joint frames (see dynamics.c), for the forward dynamics */
 } LwrLinks;
 
 /* Fills a link set from per-link mass[7] (kg), centre of mass com[7*3] (m, row-major x, y, z) and
@@ -62,8 +63,9 @@ void lwr_gravity(const double q[LWR_NJ], const double gravity[3], double g[LWR_N
 /* Coriolis and centrifugal torques C(q, qd) qd. */
 void lwr_coriolis(const double q[LWR_NJ], const double qd[LWR_NJ], double c[LWR_NJ]);
 
-/* Forward dynamics: solves M(q) qdd = tau - C(q, qd) qd - g(q). Returns 0 on success, nonzero if
- * the mass matrix is not positive definite (which indicates a bug or corrupt parameters). */
+/* Forward dynamics: qdd of M(q) qdd = tau - C(q, qd) qd - g(q), by the articulated-body algorithm
+ * (Featherstone; O(n), no mass matrix is built). Returns 0 on success, nonzero if a joint's articulated
+ * inertia is not positive, i.e. the mass matrix is not positive definite (a bug or corrupt parameters). */
 int lwr_forward_dynamics(const double q[LWR_NJ], const double qd[LWR_NJ], const double tau[LWR_NJ],
                          const double gravity[3], double qdd[LWR_NJ]);
 
@@ -86,10 +88,42 @@ typedef struct {
 } LwrToolForces;
 
 /* Forward dynamics with forces on the tool: M(q) qdd = tau - C qd - g + J_tip^T f_tip + J_wall^T f_wall
- * (as an external wrench on link 7 inside the Newton-Euler recursion). ext NULL: no forces. */
+ * (as an external wrench on link 7 inside the articulated-body recursion). ext NULL: no forces. */
 int lwr_forward_dynamics_tool(const LwrLinks *L, const double q[LWR_NJ], const double qd[LWR_NJ],
                               const double tau[LWR_NJ], const double gravity[3], const LwrToolForces *ext,
                               double qdd[LWR_NJ]);
+
+/* The trig of the joint angles theta_i = q_i + theta_offset_i: what the recursions at one q share, so that
+ * a caller needing several of them at the same q (gravity and forward dynamics) computes it once. */
+typedef struct {
+    double cos_theta[LWR_NJ];
+    double sin_theta[LWR_NJ];
+} LwrPose;
+
+void lwr_pose(const double q[LWR_NJ], LwrPose *out);
+
+/* lwr_forward_dynamics_tool and lwr_gravity_links at the pose P. */
+int lwr_forward_dynamics_pose(const LwrLinks *L, const LwrPose *P, const double qd[LWR_NJ],
+                              const double tau[LWR_NJ], const double gravity[3], const LwrToolForces *ext,
+                              double qdd[LWR_NJ]);
+void lwr_gravity_pose(const LwrLinks *L, const LwrPose *P, const double gravity[3], double g[LWR_NJ]);
+
+/* The tool forces of the arm FMUs: f_tip at the tip, f_wall at the tool point wall_from_tip (m) from the
+ * tip, towards the flange. Returns out, or NULL when both forces are zero (the dynamics then skip them). */
+const LwrToolForces *lwr_tool_forces(const double f_tip[3], const double f_wall[3], double tool_length,
+                                     double wall_from_tip, LwrToolForces *out);
+
+/* ---- joint limits (LWR_Q_MIN, LWR_Q_MAX, LWR_QD_MAX of the table), shared by the arm FMUs ---- */
+
+/* End stop of joint k (0-based) beyond its position limits: a spring-damper that pushes back and never
+ * pulls, stiffness endstop_scale LWR_SERVO_K[k], damping sqrt(endstop_scale) LWR_SERVO_D[k]. N m. */
+double lwr_endstop_torque(int k, double q, double qd, double endstop_scale);
+
+/* Limit flags per joint: 1 at or beyond a position limit, 2 over the velocity limit (or both, 3). */
+void lwr_limit_flags(const double q[LWR_NJ], const double qd[LWR_NJ], int flags[LWR_NJ]);
+
+/* Event indicators of the limits: z[k] = (q - q_min)(q_max - q), z[7 + k] = qd_max - |qd|. */
+void lwr_limit_indicators(const double q[LWR_NJ], const double qd[LWR_NJ], double z[2 * LWR_NJ]);
 
 /* Linear-velocity Jacobians (3 x 7 row-major, base frame) of the tool tip and of the flange origin,
  * from one evaluation of the kinematics. */

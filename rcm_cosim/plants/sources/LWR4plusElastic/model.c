@@ -429,39 +429,12 @@ int model_event_update(Model *m, ModelEvent *event)
 
 /* ------------------------------------------------------------------ continuous part */
 
-/* End stop beyond the position limits: a spring-damper that pushes back and never pulls. */
-static double endstop_torque(const Model *m, int k, double q, double qd)
-{
-    const double s = m->r[R_endstop_scale];
-    const double ks = s * LWR_SERVO_K[k];
-    const double ds = sqrt(s) * LWR_SERVO_D[k];
-    double push;
-    if (q > LWR_Q_MAX[k]) {
-        push = ks * (q - LWR_Q_MAX[k]) + ds * qd;
-        return push > 0.0 ? -push : 0.0;
-    }
-    if (q < LWR_Q_MIN[k]) {
-        push = ks * (LWR_Q_MIN[k] - q) - ds * qd;
-        return push > 0.0 ? push : 0.0;
-    }
-    return 0.0;
-}
-
-/* The tip and wall forces for the dynamics, or NULL when both are zero. J_wall = (1 - s/L) J_tip +
- * (s/L) J_flange is the Jacobian of the tool point s from the tip, at L - s from the flange origin. */
+/* The tip and wall forces for the dynamics, or NULL when both are zero (s_wall clamped into the tool). */
 static const LwrToolForces *tool_forces(const Model *m, LwrToolForces *ext)
 {
     const double *r = m->r;
     const double L = r[R_tool_length];
-    int j, any = 0;
-    for (j = 0; j < 3; ++j) {
-        ext->f_tip[j] = r[R_f_tip + j];
-        ext->f_wall[j] = r[R_f_wall + j];
-        any |= ext->f_tip[j] != 0.0 || ext->f_wall[j] != 0.0;
-    }
-    ext->tip_offset = L;
-    ext->wall_offset = L - clamp(r[R_s_wall], 0.0, L);
-    return any ? ext : NULL;
+    return lwr_tool_forces(&r[R_f_tip], &r[R_f_wall], L, clamp(r[R_s_wall], 0.0, L), ext);
 }
 
 int model_derivatives(Model *m, double t, const double *x, double *dx)
@@ -475,7 +448,7 @@ int model_derivatives(Model *m, double t, const double *x, double *dx)
     for (k = 0; k < NJ; ++k) {
         const double tau_J = r[R_joint_stiffness + k] * (th[k] - q[k]) + r[R_joint_damping + k] * (thd[k] - qd[k]);
         const double tau_f = fs * (r[R_friction_coulomb + k] * tanh(thd[k] / vs) + r[R_friction_viscous + k] * thd[k]);
-        tau_link[k] = tau_J + endstop_torque(m, k, q[k], qd[k]);
+        tau_link[k] = tau_J + lwr_endstop_torque(k, q[k], qd[k], r[R_endstop_scale]);
         dx[k] = qd[k];
         dx[2 * NJ + k] = thd[k];
         dx[3 * NJ + k] = (r[R_tau + k] - tau_J - tau_f) / r[R_rotor_inertia + k];
@@ -515,28 +488,15 @@ int model_outputs(Model *m)
     for (k = 0; k < NJ; ++k) {
         r[R_tau_J + k] = r[R_joint_stiffness + k] * (r[R_theta + k] - q[k]) +
                          r[R_joint_damping + k] * (r[R_thetad + k] - qd[k]);
-        if (m->update_discrete) {
-            int flag = 0;
-            if (q[k] <= LWR_Q_MIN[k] || q[k] >= LWR_Q_MAX[k]) {
-                flag |= 1;
-            }
-            if (fabs(qd[k]) > LWR_QD_MAX[k]) {
-                flag |= 2;
-            }
-            m->i[I_limit + k] = flag;
-        }
+    }
+    if (m->update_discrete) {
+        lwr_limit_flags(q, qd, &m->i[I_limit]);
     }
     return 0;
 }
 
 int model_event_indicators(Model *m, double *z)
 {
-    const double *q = &m->r[R_q];
-    const double *qd = &m->r[R_qd];
-    int k;
-    for (k = 0; k < NJ; ++k) {
-        z[k] = (q[k] - LWR_Q_MIN[k]) * (LWR_Q_MAX[k] - q[k]);
-        z[NJ + k] = LWR_QD_MAX[k] - fabs(qd[k]);
-    }
+    lwr_limit_indicators(&m->r[R_q], &m->r[R_qd], z);
     return 0;
 }
