@@ -324,11 +324,48 @@ def _corrupt(params_c: str, field: str, rows: slice) -> str:
     """Set rows of one generated parameter array to zero in the params .c text."""
     values = lwr4plus.c_arrays()[field].copy()
     values[rows] = 0.0
+    return _replace(params_c, field, values)
+
+
+def _replace(params_c: str, field: str, values: np.ndarray) -> str:
+    """One generated parameter array of the params .c text set to values."""
     body = repr(values.tolist()).replace("[", "{").replace("]", "}")
     pattern = re.compile(rf"^(const double {field}(?:\[\d+\])+ = ).*;$", re.M)
     new, count = pattern.subn(lambda m: m.group(1) + body + ";", params_c)
     assert count == 1, f"{field} not found once in the generated lwr4plus_params.c"
     return new
+
+
+def test_forward_dynamics_with_link_offsets_matches_mass_matrix_route(tmp_path, states):
+    """The LWR4+ table has every DH a = 0 and alphas of 0 and +-pi/2; the recursions are written for any
+    standard DH arm, so a variant with nonzero a and other alphas checks the articulated-body result (and
+    its tool wrench) against the CRBA + Newton-Euler route of the same build, which has no such special case."""
+    arrays = lwr4plus.c_arrays()
+    params_c = lwr4plus.c_sources()["lwr4plus_params.c"]
+    params_c = _replace(params_c, "LWR_DH_A", np.array([0.05, -0.02, 0.03, 0.0, 0.04, -0.01, 0.02]))
+    params_c = _replace(params_c, "LWR_DH_ALPHA", arrays["LWR_DH_ALPHA"] + np.linspace(-0.3, 0.3, NJ))
+    params_c = _replace(params_c, "LWR_DH_THETA", np.linspace(0.2, -0.2, NJ))
+    other = Dyn(_compile(tmp_path, params_c))
+
+    def ours(s):
+        rc, qdd = other.forward_dynamics(s["q"], s["qd"], s["tau"], s["g"])
+        assert rc == 0
+        return qdd
+
+    def theirs(s):
+        bias = other.rnea(s["q"], s["qd"], np.zeros(NJ), s["g"])
+        return np.linalg.solve(other.mass_matrix(s["q"]), s["tau"] - bias)
+
+    _check_all(states, ours, theirs, FLOOR_ACCEL, "forward dynamics, DH variant", rel=REL_FD)
+    s = states[3]
+    length = LWR4PLUS.tool_length
+    f_tip, f_wall = np.array([3.0, -5.0, 8.0]), np.array([-4.0, 2.0, 1.0])
+    J_tip, J_flange = other.tip_jacobian(s["q"], length), other.tip_jacobian(s["q"], 0.0)
+    J_wall = 0.6 * J_tip + 0.4 * J_flange  # the point 0.4 L from the tip, 0.6 L from the flange
+    rc, qdd = other.forward_dynamics_tool(s["q"], s["qd"], s["tau"], s["g"], f_tip, length, f_wall, 0.6 * length)
+    tau = s["tau"] + J_tip.T @ f_tip + J_wall.T @ f_wall
+    ref = np.linalg.solve(other.mass_matrix(s["q"]), tau - other.rnea(s["q"], s["qd"], np.zeros(NJ), s["g"]))
+    assert rc == 0 and np.linalg.norm(qdd - ref) <= REL_FD * np.linalg.norm(ref) + FLOOR_ACCEL
 
 
 @pytest.mark.parametrize("rows", [slice(None), slice(6, 7)], ids=["all_links_massless", "link7_massless"])

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import subprocess
 import sys
 import zipfile
 from pathlib import Path
@@ -31,6 +30,7 @@ from rcm_cosim.plants.build import FMU_NAMES, ensure_fmus, ensure_fmus3
 from rcm_cosim.cosim.fmi import FMU, CosimError, open_fmu
 
 from fmi2_slave import RawInstance  # noqa: E402  (tests/ is on sys.path)
+from fmu_errors import check_error, run_case, run_script  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 NJ = 7
@@ -571,41 +571,22 @@ def run_error_cases(paths: dict) -> dict:
     for case, (func, fmu, kind, _) in ERROR_CASES.items():
         print(f"running {case}", file=sys.stderr, flush=True)  # names the case if the process dies
         s = Instance3(paths[fmu], kind=kind)
-        raised = ""
-        try:
-            func(s)
-        except FMICallException as exc:
-            raised = f"{exc.function}:{exc.status}"
-        messages = [m for st, _, m in s.messages if st == 3]  # fmi3Error
-        refused = False  # in the error state the next call is refused; freeing is still fine
-        try:
-            s.fmu.terminate()
-        except FMICallException:
-            refused = True
+        # in the error state the next call is refused; freeing is still fine
+        results[case] = run_case(s, func, probe=lambda s: s.fmu.terminate())
         s.fmu.freeInstance()
         shutil.rmtree(s.unzipdir, ignore_errors=True)
-        results[case] = {"raised": raised, "messages": messages, "refused_after": refused}
     return results
 
 
 @pytest.fixture(scope="module")
 def error_results(fmus3):
     arg = json.dumps({k: str(v) for k, v in fmus3.items()})
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "ERRORS", arg], capture_output=True,
-                          text=True, timeout=300)
-    assert proc.returncode == 0, f"host process died or failed: {proc.returncode}\n{proc.stderr[-3000:]}"
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return run_script(str(Path(__file__).resolve()), "ERRORS", arg, timeout=300)
 
 
 @pytest.mark.parametrize("case", list(ERROR_CASES), ids=list(ERROR_CASES))
 def test_error_returns_fmi3error_with_message(case, error_results):
-    result = error_results[case]
-    assert result["raised"].endswith(":3"), result  # the failing call returned fmi3Error
-    assert result["messages"], "no error message logged"
-    text = " | ".join(result["messages"])
-    for word in ERROR_CASES[case][3]:
-        assert word in text, (word, text)
-    assert result["refused_after"]
+    check_error(error_results[case], ERROR_CASES[case][3], refused=True)
 
 
 # ----------------------------------------------------------------------------- through the FMI layer

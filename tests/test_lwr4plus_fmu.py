@@ -13,19 +13,18 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
-from fmpy.fmi1 import FMICallException
 
 from rcm_cosim.model import lwr4plus
 from rcm_cosim.plants.build import fmu_path
 
 from fmi2_slave import Slave  # noqa: E402  (tests/ is on sys.path)
+from fmu_errors import check_error, run_case, run_script  # noqa: E402
 
 NJ = 7
 Q = [f"q[{i}]" for i in range(1, NJ + 1)]
@@ -480,37 +479,16 @@ ERROR_CASES = {
 
 
 def run_error_case(name: str, path: str) -> dict:
-    """Run one error case in this process; report whether the call failed and what was logged."""
-    func, _ = ERROR_CASES[name]
+    """Run one error case in this process; the instance must refuse a step after the error."""
     s = Slave(path)
-    raised = ""
-    try:
-        func(s)
-    except FMICallException as exc:
-        raised = f"{exc.function}:{exc.status}"
-    messages = [m for st, m in s.messages if st == 3]  # fmi2Error
-    # the instance is in the error state: further steps are refused, freeing it is fine
-    refused = False
-    try:
-        s.fmu.doStep(0.0, 1e-3)
-    except FMICallException:
-        refused = True
+    result = run_case(s, ERROR_CASES[name][0], probe=lambda s: s.fmu.doStep(0.0, 1e-3))
     s.close()
-    return {"raised": raised, "messages": messages, "refused_after": refused}
+    return result
 
 
 @pytest.mark.parametrize("case", list(ERROR_CASES), ids=list(ERROR_CASES))
 def test_error_returns_fmi2error_with_message(case, arm_path):
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), case, str(arm_path)], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, f"host process died or failed: {proc.returncode}\n{proc.stderr[-2000:]}"
-    result = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert result["raised"].endswith(":3"), result  # the failing call returned fmi2Error
-    assert result["messages"], "no error message logged"
-    text = " | ".join(result["messages"])
-    for word in ERROR_CASES[case][1]:
-        assert word in text, (word, text)
-    assert result["refused_after"]
+    check_error(run_script(str(Path(__file__).resolve()), case, str(arm_path)), ERROR_CASES[case][1], refused=True)
 
 
 # ----------------------------------------------------------------------------- second importer

@@ -9,18 +9,17 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
-from fmpy.fmi1 import FMICallException
 
 from rcm_cosim.plants.build import fmu_path
 
 from fmi2_slave import Slave  # noqa: E402  (tests/ is on sys.path)
+from fmu_errors import check_error, run_case, run_script  # noqa: E402
 
 XYZ = (1, 2, 3)
 
@@ -277,28 +276,16 @@ ERROR_CASES = {
 
 
 def run_error_case(name: str, path: str) -> dict:
-    func, _ = ERROR_CASES[name]
+    """Run one error case in this process."""
     s = Slave(path)
-    raised = ""
-    try:
-        func(s)
-    except FMICallException as exc:
-        raised = f"{exc.function}:{exc.status}"
-    messages = [m for st, m in s.messages if st == 3]
+    result = run_case(s, ERROR_CASES[name][0])
     s.close()
-    return {"raised": raised, "messages": messages}
+    return result
 
 
 @pytest.mark.parametrize("case", list(ERROR_CASES), ids=list(ERROR_CASES))
 def test_error_returns_fmi2error_with_message(case, path):
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), case, str(path)], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    result = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert result["raised"].endswith(":3"), result
-    text = " | ".join(result["messages"])
-    for word in ERROR_CASES[case][1]:
-        assert word in text, (word, text)
+    check_error(run_script(str(Path(__file__).resolve()), case, str(path)), ERROR_CASES[case][1])
 
 
 def test_libcosim_gives_the_same_outputs_as_fmpy(path):
