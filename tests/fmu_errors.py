@@ -15,6 +15,8 @@ from typing import Callable
 
 from fmpy.fmi1 import FMICallException
 
+from fmi2_slave import Slave  # noqa: E402  (tests/ is on sys.path)
+
 ERROR_STATUS = 3  # fmi2Error and fmi3Error
 
 
@@ -50,6 +52,15 @@ def run_case(instance, case: Callable, probe: Callable | None = None) -> dict:
         except FMICallException:
             result["refused_after"] = True
     return result
+
+
+def run_fmi2_case(path: str, case: Callable, probe: Callable | None = None) -> dict:
+    """:func:`run_case` on a fresh FMI 2.0 Co-Simulation instance of the FMU at ``path``, freed afterwards."""
+    s = Slave(path)
+    try:
+        return run_case(s, case, probe)
+    finally:
+        s.close()
 
 
 def run_script(script: str, *args: str, timeout: float = 120.0):

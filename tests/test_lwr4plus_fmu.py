@@ -24,7 +24,7 @@ from rcm_cosim.model import lwr4plus
 from rcm_cosim.plants.build import fmu_path
 
 from fmi2_slave import Slave  # noqa: E402  (tests/ is on sys.path)
-from fmu_errors import check_error, run_case, run_script  # noqa: E402
+from fmu_errors import check_error, run_fmi2_case, run_script  # noqa: E402
 
 NJ = 7
 Q = [f"q[{i}]" for i in range(1, NJ + 1)]
@@ -480,10 +480,7 @@ ERROR_CASES = {
 
 def run_error_case(name: str, path: str) -> dict:
     """Run one error case in this process; the instance must refuse a step after the error."""
-    s = Slave(path)
-    result = run_case(s, ERROR_CASES[name][0], probe=lambda s: s.fmu.doStep(0.0, 1e-3))
-    s.close()
-    return result
+    return run_fmi2_case(path, ERROR_CASES[name][0], probe=lambda s: s.fmu.doStep(0.0, 1e-3))
 
 
 @pytest.mark.parametrize("case", list(ERROR_CASES), ids=list(ERROR_CASES))

@@ -19,7 +19,7 @@ from fmpy import read_model_description, simulate_fmu
 from rcm_cosim.plants.build import fmu_path
 
 from fmi2_slave import Slave  # noqa: E402  (tests/ is on sys.path)
-from fmu_errors import check_error, run_case, run_script  # noqa: E402
+from fmu_errors import check_error, run_fmi2_case, run_script  # noqa: E402
 
 XYZ = (1, 2, 3)
 
@@ -277,10 +277,7 @@ ERROR_CASES = {
 
 def run_error_case(name: str, path: str) -> dict:
     """Run one error case in this process."""
-    s = Slave(path)
-    result = run_case(s, ERROR_CASES[name][0])
-    s.close()
-    return result
+    return run_fmi2_case(path, ERROR_CASES[name][0])
 
 
 @pytest.mark.parametrize("case", list(ERROR_CASES), ids=list(ERROR_CASES))

@@ -458,14 +458,7 @@ int model_derivatives(Model *m, double t, const double *x, double *dx)
         model_log(m, MODEL_LOG_ERROR, "forward dynamics failed at t = %.17g s: mass matrix not positive definite", t);
         return -1;
     }
-    for (k = 0; k < 4 * NJ; ++k) {
-        if (!isfinite(dx[k])) {
-            model_log(m, MODEL_LOG_ERROR, "'%s' is not finite at t = %.17g s (inputs or state out of range)",
-                      MODEL_REAL_VARS[MODEL_DERIVATIVE_INDEX[k]].name, t);
-            return -1;
-        }
-    }
-    return 0;
+    return model_check_derivatives(m, t, dx);
 }
 
 int model_outputs(Model *m)

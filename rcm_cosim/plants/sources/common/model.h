@@ -153,6 +153,10 @@ void model_set_states(Model *m, const double *x);
  * states, and checks that every output, state and derivative is finite. 0 on success. */
 int model_refresh(Model *m);
 
+/* 0 if every derivative dx[N_STATES] is finite; else logs "'der(...)' is not finite at t = ..." naming the
+ * first one that is not, and returns -1 (for model_derivatives). */
+int model_check_derivatives(Model *m, double t, const double *dx);
+
 /* Fixed-step classical Runge-Kutta from m->time to t_end with step h; the last step is shortened so
  * the end point is met exactly; sub-step k starts at t0 + k h. Checks the states stay finite. */
 int model_integrate_rk4(Model *m, double t_end, double h);

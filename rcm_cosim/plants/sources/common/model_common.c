@@ -190,6 +190,19 @@ int model_refresh(Model *m)
     return 0;
 }
 
+int model_check_derivatives(Model *m, double t, const double *dx)
+{
+    int k;
+    for (k = 0; k < N_STATES; ++k) {
+        if (!isfinite(dx[k])) {
+            model_log(m, MODEL_LOG_ERROR, "'%s' is not finite at t = %.17g s (inputs or state out of range)",
+                      MODEL_REAL_VARS[MODEL_DERIVATIVE_INDEX[k]].name, t);
+            return -1;
+        }
+    }
+    return 0;
+}
+
 #if N_STATES > 0
 static int rk4_step(Model *m, double t, double h, double *x)
 {
