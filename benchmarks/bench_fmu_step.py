@@ -9,12 +9,17 @@ LWR4plusElastic, measured two ways in the same run.
 Each FMU runs with its own default internal step (``h_internal``; LWR4plusElastic also its joint
 controller at its ``control_rate``), default sensors and latency, unless ``--h-internal`` is given.
 
+Before/after: with ``--baseline REV`` (default ``main``) the arm FMUs are also built from the plant
+sources of git revision REV of this checkout (``git archive``; the common FMI plumbing and the generated
+parameter files are this tree's) into a temporary folder, and measured in the same run, interleaved with
+this tree's, so that the figures side by side see the same machine load. ``--baseline none`` skips it.
+
 Usage::
 
-    python benchmarks/bench_fmu_step.py [--stop-time 10] [--h-internal H] [--repeat 3]
+    python benchmarks/bench_fmu_step.py [--stop-time 10] [--h-internal H] [--repeat 3] [--baseline main]
 
-Prints the best-of-``repeat`` wall time per step of each, the ratio simulate_fmu / loop per FMU, and the
-ratio LWR4plusElastic / LWR4plus of each way.
+Prints the best-of-``repeat`` wall time per step of each, the ratio simulate_fmu / loop per FMU, the
+ratio LWR4plusElastic / LWR4plus of each way, and with a baseline the ratio baseline / this tree.
 """
 
 from __future__ import annotations
@@ -22,12 +27,16 @@ from __future__ import annotations
 import argparse
 import math
 import shutil
+import subprocess
+import tarfile
+import tempfile
 import time
+from pathlib import Path
 
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 
-from rcm_cosim.plants.build import fmu_path
+from rcm_cosim.plants.build import build_fmu, fmu_path
 
 ARMS = ("LWR4plus", "LWR4plusElastic")
 
@@ -74,9 +83,8 @@ def run_simulate(path, stop_time: float, h: float, h_internal: float | None) -> 
     return time.perf_counter() - t0
 
 
-def measure(name: str, stop_time: float, h: float, h_internal: float | None, repeat: int) -> tuple[float, float]:
-    """Best-of-``repeat`` wall times [s] of the loop and of simulate_fmu for one FMU."""
-    path = fmu_path(name)
+def measure(path, stop_time: float, h: float, h_internal: float | None, repeat: int) -> tuple[float, float]:
+    """Best-of-``repeat`` wall times [s] of the loop and of simulate_fmu for one FMU file."""
     unzipdir = extract(str(path))
     try:
         slave = min(run_slave(path, unzipdir, stop_time, h, h_internal) for _ in range(repeat))
@@ -86,32 +94,71 @@ def measure(name: str, stop_time: float, h: float, h_internal: float | None, rep
     return slave, sim
 
 
+def build_baseline(rev: str, out: Path) -> dict[str, Path]:
+    """The arm FMUs built from the plant sources of git revision ``rev`` into ``out``."""
+    root = Path(__file__).resolve().parents[1]
+    archive = subprocess.run(["git", "-C", str(root), "archive", rev, "rcm_cosim/plants/sources"],
+                             capture_output=True, check=False)
+    if archive.returncode != 0:
+        raise SystemExit(f"--baseline {rev}: git archive failed: {archive.stderr.decode().strip()}")
+    src = out / "src"
+    src.mkdir()
+    tar = src / "sources.tar"
+    tar.write_bytes(archive.stdout)
+    with tarfile.open(tar) as t:
+        t.extractall(src, filter="data")
+    folder = src / "rcm_cosim" / "plants" / "sources"
+    return {name: build_fmu(folder / name, out / "fmus", force=True) for name in ARMS}
+
+
+def report(label: str, times: dict, stop_time: float, h: float, h_internal: float | None) -> None:
+    n = int(round(stop_time / h))
+    print(label)
+    for name, (slave, sim) in times.items():
+        md = read_model_description(str(fmu_path(name)))
+        own = {v.name: v.start for v in md.modelVariables}
+        detail = f"h_internal {h_internal or float(own['h_internal']):g} s"
+        if "control_rate" in own:
+            detail += f", joint control {float(own['control_rate']):g} Hz"
+        print(f"  {name} ({detail}):")
+        print(f"    FMU2Slave loop (setReal 17, doStep, getReal 41): {slave / n * 1e6:8.2f} us/step")
+        print(f"    fmpy.simulate_fmu (same FMU and horizon):        {sim / n * 1e6:8.2f} us/step")
+        print(f"    ratio simulate_fmu / FMU2Slave loop:            {sim / slave:8.2f}")
+    (ideal_loop, ideal_sim), (real_loop, real_sim) = times["LWR4plus"], times["LWR4plusElastic"]
+    print("  ratio LWR4plusElastic / LWR4plus:")
+    print(f"    FMU2Slave loop:                                 {real_loop / ideal_loop:8.2f}")
+    print(f"    fmpy.simulate_fmu:                              {real_sim / ideal_sim:8.2f}")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stop-time", type=float, default=10.0, help="horizon, s")
     parser.add_argument("--h-internal", type=float, default=None,
                         help="internal step of both FMUs, s (default: each FMU's own)")
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--baseline", default="main",
+                        help="git revision whose plant sources are measured beside this tree's ('none': skip)")
     args = parser.parse_args(argv)
     h = 1e-3
     n = int(round(args.stop_time / h))
-    times = {name: measure(name, args.stop_time, h, args.h_internal, args.repeat) for name in ARMS}
+    with tempfile.TemporaryDirectory() as tmp:
+        builds = {"this tree": {name: fmu_path(name) for name in ARMS}}
+        if args.baseline != "none":
+            builds[f"baseline {args.baseline}"] = build_baseline(args.baseline, Path(tmp))
+        times: dict = {label: {} for label in builds}
+        for name in ARMS:  # interleaved: each arm of every build before the next arm
+            for label, paths in builds.items():
+                times[label][name] = measure(paths[name], args.stop_time, h, args.h_internal, args.repeat)
     internal = "each FMU's default" if args.h_internal is None else f"{args.h_internal:g} s"
     print(f"{n} steps of {h * 1e3:g} ms, h_internal = {internal}, best of {args.repeat}")
-    for name, (slave, sim) in times.items():
-        md = read_model_description(str(fmu_path(name)))
-        own = {v.name: v.start for v in md.modelVariables}
-        detail = f"h_internal {args.h_internal or float(own['h_internal']):g} s"
-        if "control_rate" in own:
-            detail += f", joint control {float(own['control_rate']):g} Hz"
-        print(f"{name} ({detail}):")
-        print(f"  FMU2Slave loop (setReal 17, doStep, getReal 41): {slave / n * 1e6:8.2f} us/step")
-        print(f"  fmpy.simulate_fmu (same FMU and horizon):        {sim / n * 1e6:8.2f} us/step")
-        print(f"  ratio simulate_fmu / FMU2Slave loop:            {sim / slave:8.2f}")
-    (ideal_loop, ideal_sim), (real_loop, real_sim) = times["LWR4plus"], times["LWR4plusElastic"]
-    print("ratio LWR4plusElastic / LWR4plus:")
-    print(f"  FMU2Slave loop:                                 {real_loop / ideal_loop:8.2f}")
-    print(f"  fmpy.simulate_fmu:                              {real_sim / ideal_sim:8.2f}")
+    for label in builds:
+        report(label, times[label], args.stop_time, h, args.h_internal)
+    if len(builds) == 2:
+        base = times[f"baseline {args.baseline}"]
+        print(f"ratio baseline {args.baseline} / this tree (> 1: this tree is faster):")
+        for name in ARMS:
+            print(f"  {name}: FMU2Slave loop {base[name][0] / times['this tree'][name][0]:6.2f}, "
+                  f"simulate_fmu {base[name][1] / times['this tree'][name][1]:6.2f}")
 
 
 if __name__ == "__main__":
