@@ -41,8 +41,10 @@ from rcm_cosim.plants.build import build_fmu, fmu_path
 ARMS = ("LWR4plus", "LWR4plusElastic")
 
 
-def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | None) -> float:
-    """Wall time [s] of the FMU2Slave loop (instantiate/initialise excluded)."""
+def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | None,
+              record: list | None = None) -> float:
+    """Wall time [s] of the FMU2Slave loop (instantiate/initialise excluded); with ``record``, the link
+    angles q [rad] after every step are appended to it (inside the timed loop: for accuracy runs only)."""
     md = read_model_description(str(path))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     inputs = ([f"q_ref[{i}]" for i in range(1, 8)] + [f"qd_ref[{i}]" for i in range(1, 8)]
@@ -67,7 +69,9 @@ def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | No
         c = 0.05 * 2.0 * math.pi * 0.5 * math.cos(2.0 * math.pi * 0.5 * t)
         fmu.setReal(vin, [q + s for q in q_start] + [c] * 7 + [0.0, 0.0, -1.0])
         fmu.doStep(t, h)
-        fmu.getReal(vout)
+        values = fmu.getReal(vout)
+        if record is not None:
+            record.append(values[:7])
     elapsed = time.perf_counter() - t0
     fmu.terminate()
     fmu.freeInstance()
@@ -92,6 +96,30 @@ def measure(path, stop_time: float, h: float, h_internal: float | None, repeat: 
     finally:
         shutil.rmtree(unzipdir, ignore_errors=True)
     return slave, sim
+
+
+def accuracy(paths: dict, stop_time: float, h: float, refine: int) -> dict[str, tuple[float, float]]:
+    """Per arm: max |q - q_ref| [rad] over all steps and joints of this tree's FMU at its default h_internal
+    against a reference run with h_internal / ``refine`` (the integration error), and against the FMU of
+    ``paths`` at the default step (the change of the outputs between the two builds)."""
+    out = {}
+    for name in ARMS:
+        runs = {}
+        for key, path, h_int in (("default", fmu_path(name), None), ("other", paths[name], None),
+                                 ("reference", fmu_path(name), None)):
+            if key == "reference":
+                md = read_model_description(str(path))
+                h_int = float(next(v.start for v in md.modelVariables if v.name == "h_internal")) / refine
+            unzipdir = extract(str(path))
+            try:
+                runs[key] = []
+                run_slave(path, unzipdir, stop_time, h, h_int, record=runs[key])
+            finally:
+                shutil.rmtree(unzipdir, ignore_errors=True)
+        q = {k: [x for row in v for x in row] for k, v in runs.items()}
+        out[name] = (max(abs(a - b) for a, b in zip(q["default"], q["reference"])),
+                     max(abs(a - b) for a, b in zip(q["default"], q["other"])))
+    return out
 
 
 def build_baseline(rev: str, out: Path) -> dict[str, Path]:
@@ -138,7 +166,20 @@ def main(argv=None) -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--baseline", default="main",
                         help="git revision whose plant sources are measured beside this tree's ('none': skip)")
+    parser.add_argument("--accuracy", type=int, default=0, metavar="N",
+                        help="instead of timing: max |dq| of the default h_internal against h_internal / N, "
+                             "and against the baseline build")
     args = parser.parse_args(argv)
+    if args.accuracy:
+        if args.baseline == "none":
+            parser.error("--accuracy compares with the baseline build: give --baseline REV")
+        with tempfile.TemporaryDirectory() as tmp:
+            result = accuracy(build_baseline(args.baseline, Path(tmp)), args.stop_time, 1e-3, args.accuracy)
+        print(f"{args.stop_time:g} s of the sine command, 1 ms steps; max |dq| over all steps and joints, rad")
+        for name, (err, change) in result.items():
+            print(f"  {name}: default h_internal vs h_internal/{args.accuracy}: {err:.3e}; "
+                  f"this tree vs baseline {args.baseline} (both default): {change:.3e}")
+        return
     h = 1e-3
     n = int(round(args.stop_time / h))
     with tempfile.TemporaryDirectory() as tmp:

@@ -417,19 +417,24 @@ static vec3 col(const mat3 *B, int c) { return v3(B->a[0][c], B->a[1][c], B->a[2
 static void set_row(mat3 *B, int r, vec3 x) { B->a[r][0] = x.x, B->a[r][1] = x.y, B->a[r][2] = x.z; }
 static void set_col(mat3 *B, int c, vec3 x) { B->a[0][c] = x.x, B->a[1][c] = x.y, B->a[2][c] = x.z; }
 
-/* E B E^T for E = Q Rz = Rx(ca, sa) Rz(ct, st): columns, then rows, through Rz and then Rx. */
-static mat3 mat_rot_e(double ct, double st, double ca, double sa, const mat3 *B)
+/* B <- R B R^T for the plane rotation R by (c, s) in the plane of axes i, j (i < j): rows, then columns. */
+static void mat_plane_rot(mat3 *B, int i, int j, double c, double s)
 {
-    mat3 W, o;
     int k;
     for (k = 0; k < 3; ++k) {
-        set_col(&W, k, rx(ca, sa, rz(ct, st, col(B, k))));
+        const double bi = B->a[i][k], bj = B->a[j][k];
+        B->a[i][k] = c * bi - s * bj;
+        B->a[j][k] = s * bi + c * bj;
     }
     for (k = 0; k < 3; ++k) {
-        set_row(&o, k, rx(ca, sa, rz(ct, st, row(&W, k))));
+        const double bi = B->a[k][i], bj = B->a[k][j];
+        B->a[k][i] = c * bi - s * bj;
+        B->a[k][j] = s * bi + c * bj;
     }
-    return o;
 }
+
+/* p x w for p = (a, 0, d) (a joint frame's origin in its parent, see jframe). */
+static vec3 cross_p(vec3 p, vec3 w) { return v3(-p.z * w.y, p.z * w.x - p.x * w.z, p.x * w.y); }
 
 /* (A w + B v; B^T w + C v) for a motion with zero z components (w.z = v.z = 0), as c = v x (e_z qd) is. */
 static void inertia_mul_xy(const inertia6 *I, vec3 w, vec3 v, vec3 *n, vec3 *f)
@@ -466,24 +471,29 @@ static void inertia_to_parent(const jframe *e, const inertia6 *Ia, inertia6 *P)
     const vec3 p = e->p;
     sym3 A, C;
     mat3 B, K, N;
-    vec3 bt[3];
+    vec3 bt[3], ccol[3];
     int j, k;
     A = sym_rz(e->ct, e->st, &Ia->A);
     A = sym_rx(e->ca, e->sa, &A);
     C = sym_rz(e->ct, e->st, &Ia->C);
     C = sym_rx(e->ca, e->sa, &C);
-    B = mat_rot_e(e->ct, e->st, e->ca, e->sa, &Ia->B);
+    B = Ia->B;
+    mat_plane_rot(&B, 0, 1, e->ct, e->st); /* Rz */
+    mat_plane_rot(&B, 1, 2, e->ca, e->sa); /* Rx */
     for (k = 0; k < 3; ++k) {
-        const vec3 ck = sym_mul(&C, v3(k == 0, k == 1, k == 2));
-        const vec3 bk = row(&B, k); /* column k of B^T */
-        set_col(&K, k, cross(p, bk));
-        bt[k] = add(col(&B, k), cross(p, ck)); /* column k of B' */
+        set_col(&K, k, cross_p(p, row(&B, k))); /* K = [p]x B^T, column k = p x (row k of B) */
+    }
+    ccol[0] = v3(C.xx, C.xy, C.xz);
+    ccol[1] = v3(C.xy, C.yy, C.yz);
+    ccol[2] = v3(C.xz, C.yz, C.zz);
+    for (k = 0; k < 3; ++k) {
+        bt[k] = add(col(&B, k), cross_p(p, ccol[k])); /* column k of B' = B + [p]x C */
     }
     for (k = 0; k < 3; ++k) {
         set_col(&B, k, bt[k]);
     }
     for (k = 0; k < 3; ++k) {
-        set_col(&N, k, cross(p, row(&B, k))); /* [p]x B'^T, column k = p x (row k of B') */
+        set_col(&N, k, cross_p(p, row(&B, k))); /* [p]x B'^T, column k = p x (row k of B') */
     }
     P->A.xx += A.xx + K.a[0][0] + N.a[0][0];
     P->A.yy += A.yy + K.a[1][1] + N.a[1][1];
@@ -515,7 +525,7 @@ static void inertia_sub_outer(inertia6 *I, vec3 ua, vec3 ul, double D)
 /* A motion (w; v) of the parent's joint frame in the child's: w' = E^T w, v' = E^T (v + w x p). */
 static void motion_to_child(const jframe *e, vec3 *w, vec3 *v)
 {
-    const vec3 vp = add(*v, cross(*w, e->p));
+    const vec3 vp = add(*v, scale(cross_p(e->p, *w), -1.0));
     *w = rz_t(e->ct, e->st, rx_t(e->ca, e->sa, *w));
     *v = rz_t(e->ct, e->st, rx_t(e->ca, e->sa, vp));
 }
@@ -524,7 +534,7 @@ static void motion_to_child(const jframe *e, vec3 *w, vec3 *v)
 static void force_to_parent(const jframe *e, vec3 n, vec3 f, vec3 *np, vec3 *fp)
 {
     const vec3 fe = rx(e->ca, e->sa, rz(e->ct, e->st, f));
-    *np = add(*np, add(rx(e->ca, e->sa, rz(e->ct, e->st, n)), cross(e->p, fe)));
+    *np = add(*np, add(rx(e->ca, e->sa, rz(e->ct, e->st, n)), cross_p(e->p, fe)));
     *fp = add(*fp, fe);
 }
 
