@@ -18,7 +18,7 @@ Usage::
 
     python benchmarks/bench_fmu_step.py [--stop-time 10] [--h-internal H] [--repeat 3] [--baseline main]
 
-Prints the best-of-``repeat`` wall time per step of each, the ratio simulate_fmu / loop per FMU, the
+Prints the best-of-``repeat`` wall time per step of each (and of the loop's doStep calls alone), the ratio simulate_fmu / loop per FMU, the
 ratio LWR4plusElastic / LWR4plus of each way, and with a baseline the ratio baseline / this tree.
 """
 
@@ -42,9 +42,10 @@ ARMS = ("LWR4plus", "LWR4plusElastic")
 
 
 def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | None,
-              record: list | None = None) -> float:
-    """Wall time [s] of the FMU2Slave loop (instantiate/initialise excluded); with ``record``, the link
-    angles q [rad] after every step are appended to it (inside the timed loop: for accuracy runs only)."""
+              record: list | None = None) -> tuple[float, float]:
+    """Wall times [s] of the FMU2Slave loop (instantiate/initialise excluded) and of its doStep calls alone
+    (the FMU's own step plus one ctypes call); with ``record``, the link angles q [rad] after every step
+    are appended to it (inside the timed loop: for accuracy runs only)."""
     md = read_model_description(str(path))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     inputs = ([f"q_ref[{i}]" for i in range(1, 8)] + [f"qd_ref[{i}]" for i in range(1, 8)]
@@ -62,20 +63,23 @@ def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | No
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
     n = int(round(stop_time / h))
+    in_step = 0.0
     t0 = time.perf_counter()
     for k in range(n):
         t = k * h
         s = 0.05 * math.sin(2.0 * math.pi * 0.5 * t)
         c = 0.05 * 2.0 * math.pi * 0.5 * math.cos(2.0 * math.pi * 0.5 * t)
         fmu.setReal(vin, [q + s for q in q_start] + [c] * 7 + [0.0, 0.0, -1.0])
+        ta = time.perf_counter()
         fmu.doStep(t, h)
+        in_step += time.perf_counter() - ta
         values = fmu.getReal(vout)
         if record is not None:
             record.append(values[:7])
     elapsed = time.perf_counter() - t0
     fmu.terminate()
     fmu.freeInstance()
-    return elapsed
+    return elapsed, in_step
 
 
 def run_simulate(path, stop_time: float, h: float, h_internal: float | None) -> float:
@@ -87,15 +91,16 @@ def run_simulate(path, stop_time: float, h: float, h_internal: float | None) -> 
     return time.perf_counter() - t0
 
 
-def measure(path, stop_time: float, h: float, h_internal: float | None, repeat: int) -> tuple[float, float]:
-    """Best-of-``repeat`` wall times [s] of the loop and of simulate_fmu for one FMU file."""
+def measure(path, stop_time: float, h: float, h_internal: float | None, repeat: int) -> tuple[float, float, float]:
+    """Best-of-``repeat`` wall times [s] of the loop, of simulate_fmu and of doStep alone for one FMU file."""
     unzipdir = extract(str(path))
     try:
-        slave = min(run_slave(path, unzipdir, stop_time, h, h_internal) for _ in range(repeat))
+        loops = [run_slave(path, unzipdir, stop_time, h, h_internal) for _ in range(repeat)]
+        slave, do_step = min(x[0] for x in loops), min(x[1] for x in loops)
         sim = min(run_simulate(path, stop_time, h, h_internal) for _ in range(repeat))
     finally:
         shutil.rmtree(unzipdir, ignore_errors=True)
-    return slave, sim
+    return slave, sim, do_step
 
 
 def accuracy(paths: dict, stop_time: float, h: float, refine: int) -> dict[str, tuple[float, float]]:
@@ -142,7 +147,7 @@ def build_baseline(rev: str, out: Path) -> dict[str, Path]:
 def report(label: str, times: dict, stop_time: float, h: float, h_internal: float | None) -> None:
     n = int(round(stop_time / h))
     print(label)
-    for name, (slave, sim) in times.items():
+    for name, (slave, sim, do_step) in times.items():
         md = read_model_description(str(fmu_path(name)))
         own = {v.name: v.start for v in md.modelVariables}
         detail = f"h_internal {h_internal or float(own['h_internal']):g} s"
@@ -152,7 +157,8 @@ def report(label: str, times: dict, stop_time: float, h: float, h_internal: floa
         print(f"    FMU2Slave loop (setReal 17, doStep, getReal 41): {slave / n * 1e6:8.2f} us/step")
         print(f"    fmpy.simulate_fmu (same FMU and horizon):        {sim / n * 1e6:8.2f} us/step")
         print(f"    ratio simulate_fmu / FMU2Slave loop:            {sim / slave:8.2f}")
-    (ideal_loop, ideal_sim), (real_loop, real_sim) = times["LWR4plus"], times["LWR4plusElastic"]
+        print(f"    doStep alone (inside the loop):                  {do_step / n * 1e6:8.2f} us/step")
+    (ideal_loop, ideal_sim, _), (real_loop, real_sim, _) = times["LWR4plus"], times["LWR4plusElastic"]
     print("  ratio LWR4plusElastic / LWR4plus:")
     print(f"    FMU2Slave loop:                                 {real_loop / ideal_loop:8.2f}")
     print(f"    fmpy.simulate_fmu:                              {real_sim / ideal_sim:8.2f}")
@@ -198,8 +204,9 @@ def main(argv=None) -> None:
         base = times[f"baseline {args.baseline}"]
         print(f"ratio baseline {args.baseline} / this tree (> 1: this tree is faster):")
         for name in ARMS:
-            print(f"  {name}: FMU2Slave loop {base[name][0] / times['this tree'][name][0]:6.2f}, "
-                  f"simulate_fmu {base[name][1] / times['this tree'][name][1]:6.2f}")
+            ours = times["this tree"][name]
+            print(f"  {name}: FMU2Slave loop {base[name][0] / ours[0]:6.2f}, simulate_fmu "
+                  f"{base[name][1] / ours[1]:6.2f}, doStep alone {base[name][2] / ours[2]:6.2f}")
 
 
 if __name__ == "__main__":
