@@ -18,7 +18,8 @@ Usage::
 
     python benchmarks/bench_fmu_step.py [--stop-time 10] [--h-internal H] [--repeat 3] [--baseline main]
 
-Prints the best-of-``repeat`` wall time per step of each (and of the loop's doStep calls alone), the ratio simulate_fmu / loop per FMU, the
+Prints the best-of-``repeat`` wall time per step of each (and the CPU time of the loop's doStep calls
+alone, less sensitive to the machine's load), the ratio simulate_fmu / loop per FMU, the
 ratio LWR4plusElastic / LWR4plus of each way, and with a baseline the ratio baseline / this tree.
 """
 
@@ -43,8 +44,9 @@ ARMS = ("LWR4plus", "LWR4plusElastic")
 
 def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | None,
               record: list | None = None) -> tuple[float, float]:
-    """Wall times [s] of the FMU2Slave loop (instantiate/initialise excluded) and of its doStep calls alone
-    (the FMU's own step plus one ctypes call); with ``record``, the link angles q [rad] after every step
+    """Wall time [s] of the FMU2Slave loop (instantiate/initialise excluded) and CPU time [s] of this thread
+    in its doStep calls alone (the FMU's own step plus one ctypes call; CPU time, so that other processes on
+    a loaded machine count less than in the wall time); with ``record``, the link angles q [rad] after every step
     are appended to it (inside the timed loop: for accuracy runs only)."""
     md = read_model_description(str(path))
     vr = {v.name: v.valueReference for v in md.modelVariables}
@@ -70,9 +72,9 @@ def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | No
         s = 0.05 * math.sin(2.0 * math.pi * 0.5 * t)
         c = 0.05 * 2.0 * math.pi * 0.5 * math.cos(2.0 * math.pi * 0.5 * t)
         fmu.setReal(vin, [q + s for q in q_start] + [c] * 7 + [0.0, 0.0, -1.0])
-        ta = time.perf_counter()
+        ta = time.thread_time()
         fmu.doStep(t, h)
-        in_step += time.perf_counter() - ta
+        in_step += time.thread_time() - ta
         values = fmu.getReal(vout)
         if record is not None:
             record.append(values[:7])
@@ -157,7 +159,7 @@ def report(label: str, times: dict, stop_time: float, h: float, h_internal: floa
         print(f"    FMU2Slave loop (setReal 17, doStep, getReal 41): {slave / n * 1e6:8.2f} us/step")
         print(f"    fmpy.simulate_fmu (same FMU and horizon):        {sim / n * 1e6:8.2f} us/step")
         print(f"    ratio simulate_fmu / FMU2Slave loop:            {sim / slave:8.2f}")
-        print(f"    doStep alone (inside the loop):                  {do_step / n * 1e6:8.2f} us/step")
+        print(f"    doStep alone, thread CPU time (inside the loop): {do_step / n * 1e6:8.2f} us/step")
     (ideal_loop, ideal_sim, _), (real_loop, real_sim, _) = times["LWR4plus"], times["LWR4plusElastic"]
     print("  ratio LWR4plusElastic / LWR4plus:")
     print(f"    FMU2Slave loop:                                 {real_loop / ideal_loop:8.2f}")
