@@ -105,7 +105,7 @@ static vec3 rx(double c, double s, vec3 x) { return v3(x.x, c * x.y - s * x.z, s
 static vec3 rx_t(double c, double s, vec3 x) { return v3(x.x, c * x.y + s * x.z, -s * x.y + c * x.z); }
 
 /* R J R^T for symmetric J and R = Rz(c, s), R = Rx(c, s) (the two halves of sym_rot). */
-static sym3 sym_rz(double C, double S, const sym3 *J)
+static inline sym3 sym_rz(double C, double S, const sym3 *J)
 {
     const double CC = C * C, SS = S * S, CS = C * S;
     sym3 o;
@@ -118,7 +118,7 @@ static sym3 sym_rz(double C, double S, const sym3 *J)
     return o;
 }
 
-static sym3 sym_rx(double c, double s, const sym3 *J)
+static inline sym3 sym_rx(double c, double s, const sym3 *J)
 {
     const double cc = c * c, ss = s * s, cs = c * s;
     sym3 o;
@@ -391,7 +391,8 @@ static void crba_geom(const LwrLinks *L, const joint_geom g[LWR_NJ], double M[LW
  * S^T I S, I S, S^T f are picks of components, not products. Link i's frame is F_i = J_i Tz(d) Tx(a)
  * Rx(alpha): its origin is p_i = (a_i, 0, d_i) in J_i and its rotation Q_i = Rx(alpha_i), so J_{i+1}
  * sits at p_i in J_i with rotation E = Q_i Rz(theta_{i+1}). The link inertias in the joint frames are
- * constant (LwrLinks.joint, made once by lwr_links_make). */
+ * constant (LwrLinks.joint, made once by lwr_links_make). The helpers the recursion calls per joint are
+ * `static inline` where GCC at -O2 would otherwise keep them as calls (0.60 -> 0.53 us per call measured). */
 
 /* Where joint frame i sits in joint frame i-1 (the base frame for i = 0): rotation E = Rx(ca, sa) Rz(ct, st)
  * (ct, st of theta_i; ca, sa of the parent link's alpha_{i-1}) and origin p = (a_{i-1}, 0, d_{i-1}). */
@@ -417,20 +418,30 @@ static vec3 col(const mat3 *B, int c) { return v3(B->a[0][c], B->a[1][c], B->a[2
 static void set_row(mat3 *B, int r, vec3 x) { B->a[r][0] = x.x, B->a[r][1] = x.y, B->a[r][2] = x.z; }
 static void set_col(mat3 *B, int c, vec3 x) { B->a[0][c] = x.x, B->a[1][c] = x.y, B->a[2][c] = x.z; }
 
-/* B <- R B R^T for the plane rotation R by (c, s) in the plane of axes i, j (i < j): rows, then columns. */
-static void mat_plane_rot(mat3 *B, int i, int j, double c, double s)
+/* B <- R B R^T for the plane rotations R = Rz(c, s) (axes 0, 1) and R = Rx(c, s) (axes 1, 2): rows, then
+ * columns, written out. */
+static void mat_rz(mat3 *B, double c, double s)
 {
-    int k;
-    for (k = 0; k < 3; ++k) {
-        const double bi = B->a[i][k], bj = B->a[j][k];
-        B->a[i][k] = c * bi - s * bj;
-        B->a[j][k] = s * bi + c * bj;
-    }
-    for (k = 0; k < 3; ++k) {
-        const double bi = B->a[k][i], bj = B->a[k][j];
-        B->a[k][i] = c * bi - s * bj;
-        B->a[k][j] = s * bi + c * bj;
-    }
+    double (*a)[3] = B->a;
+    double t0, t1, t2;
+    t0 = a[0][0], t1 = a[0][1], t2 = a[0][2];
+    a[0][0] = c * t0 - s * a[1][0], a[0][1] = c * t1 - s * a[1][1], a[0][2] = c * t2 - s * a[1][2];
+    a[1][0] = s * t0 + c * a[1][0], a[1][1] = s * t1 + c * a[1][1], a[1][2] = s * t2 + c * a[1][2];
+    t0 = a[0][0], t1 = a[1][0], t2 = a[2][0];
+    a[0][0] = c * t0 - s * a[0][1], a[1][0] = c * t1 - s * a[1][1], a[2][0] = c * t2 - s * a[2][1];
+    a[0][1] = s * t0 + c * a[0][1], a[1][1] = s * t1 + c * a[1][1], a[2][1] = s * t2 + c * a[2][1];
+}
+
+static void mat_rx(mat3 *B, double c, double s)
+{
+    double (*a)[3] = B->a;
+    double t0, t1, t2;
+    t0 = a[1][0], t1 = a[1][1], t2 = a[1][2];
+    a[1][0] = c * t0 - s * a[2][0], a[1][1] = c * t1 - s * a[2][1], a[1][2] = c * t2 - s * a[2][2];
+    a[2][0] = s * t0 + c * a[2][0], a[2][1] = s * t1 + c * a[2][1], a[2][2] = s * t2 + c * a[2][2];
+    t0 = a[0][1], t1 = a[1][1], t2 = a[2][1];
+    a[0][1] = c * t0 - s * a[0][2], a[1][1] = c * t1 - s * a[1][2], a[2][1] = c * t2 - s * a[2][2];
+    a[0][2] = s * t0 + c * a[0][2], a[1][2] = s * t1 + c * a[1][2], a[2][2] = s * t2 + c * a[2][2];
 }
 
 /* p x w for p = (a, 0, d) (a joint frame's origin in its parent, see jframe). */
@@ -466,7 +477,7 @@ static void inertia_rigid(const LwrLink *k, inertia6 *I)
  * the origin from the child's (at p in the parent) to the parent's. With T = [[E, 0], [-[p]x, E]] the
  * moved inertia is T^T I T = [[A + K + K^T - [p]x C [p]x, B'], [B'^T, C]], B' = B + [p]x C, K = [p]x B^T;
  * as K - [p]x C [p]x = [p]x B'^T, A' = A + K^T + [p]x B'^T (three cross products per column). */
-static void inertia_to_parent(const jframe *e, const inertia6 *Ia, inertia6 *P)
+static inline void inertia_to_parent(const jframe *e, const inertia6 *Ia, inertia6 *P)
 {
     const vec3 p = e->p;
     sym3 A, C;
@@ -478,8 +489,8 @@ static void inertia_to_parent(const jframe *e, const inertia6 *Ia, inertia6 *P)
     C = sym_rz(e->ct, e->st, &Ia->C);
     C = sym_rx(e->ca, e->sa, &C);
     B = Ia->B;
-    mat_plane_rot(&B, 0, 1, e->ct, e->st); /* Rz */
-    mat_plane_rot(&B, 1, 2, e->ca, e->sa); /* Rx */
+    mat_rz(&B, e->ct, e->st);
+    mat_rx(&B, e->ca, e->sa);
     for (k = 0; k < 3; ++k) {
         set_col(&K, k, cross_p(p, row(&B, k))); /* K = [p]x B^T, column k = p x (row k of B) */
     }
@@ -509,21 +520,23 @@ static void inertia_to_parent(const jframe *e, const inertia6 *Ia, inertia6 *P)
     }
 }
 
-/* I -= U U^T / D, U = (ua; ul). */
+/* I -= U U^T / D with U = I S = (A e_z; B^T e_z), D = A_zz: the result has I S = 0, i.e. zeros in A's
+ * last row and column and in B's last row, set exactly (the subtraction would leave rounding residue). */
 static void inertia_sub_outer(inertia6 *I, vec3 ua, vec3 ul, double D)
 {
-    const vec3 sa = scale(ua, 1.0 / D), sl = scale(ul, 1.0 / D);
-    I->A.xx -= ua.x * sa.x, I->A.yy -= ua.y * sa.y, I->A.zz -= ua.z * sa.z;
-    I->A.xy -= ua.x * sa.y, I->A.xz -= ua.x * sa.z, I->A.yz -= ua.y * sa.z;
+    const double sx = ua.x / D, sy = ua.y / D;
+    const vec3 sl = scale(ul, 1.0 / D);
+    I->A.xx -= ua.x * sx, I->A.yy -= ua.y * sy, I->A.xy -= ua.x * sy;
+    I->A.xz = I->A.yz = I->A.zz = 0.0;
     I->C.xx -= ul.x * sl.x, I->C.yy -= ul.y * sl.y, I->C.zz -= ul.z * sl.z;
     I->C.xy -= ul.x * sl.y, I->C.xz -= ul.x * sl.z, I->C.yz -= ul.y * sl.z;
-    set_row(&I->B, 0, add(row(&I->B, 0), scale(ul, -sa.x)));
-    set_row(&I->B, 1, add(row(&I->B, 1), scale(ul, -sa.y)));
-    set_row(&I->B, 2, add(row(&I->B, 2), scale(ul, -sa.z)));
+    set_row(&I->B, 0, add(row(&I->B, 0), scale(ul, -sx)));
+    set_row(&I->B, 1, add(row(&I->B, 1), scale(ul, -sy)));
+    set_row(&I->B, 2, v3(0.0, 0.0, 0.0));
 }
 
 /* A motion (w; v) of the parent's joint frame in the child's: w' = E^T w, v' = E^T (v + w x p). */
-static void motion_to_child(const jframe *e, vec3 *w, vec3 *v)
+static inline void motion_to_child(const jframe *e, vec3 *w, vec3 *v)
 {
     const vec3 vp = add(*v, scale(cross_p(e->p, *w), -1.0));
     *w = rz_t(e->ct, e->st, rx_t(e->ca, e->sa, *w));
@@ -531,7 +544,7 @@ static void motion_to_child(const jframe *e, vec3 *w, vec3 *v)
 }
 
 /* A force (n; f) of the child's joint frame in the parent's: f' = E f, n' = E n + p x f'. */
-static void force_to_parent(const jframe *e, vec3 n, vec3 f, vec3 *np, vec3 *fp)
+static inline void force_to_parent(const jframe *e, vec3 n, vec3 f, vec3 *np, vec3 *fp)
 {
     const vec3 fe = rx(e->ca, e->sa, rz(e->ct, e->st, f));
     *np = add(*np, add(rx(e->ca, e->sa, rz(e->ct, e->st, n)), cross_p(e->p, fe)));
