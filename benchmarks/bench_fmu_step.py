@@ -9,12 +9,18 @@ LWR4plusElastic, measured two ways in the same run.
 Each FMU runs with its own default internal step (``h_internal``; LWR4plusElastic also its joint
 controller at its ``control_rate``), default sensors and latency, unless ``--h-internal`` is given.
 
+Before/after: with ``--baseline REV`` (default ``main``) the arm FMUs are also built from the plant
+sources of git revision REV of this checkout (``git archive``; the common FMI plumbing and the generated
+parameter files are this tree's) into a temporary folder, and measured in the same run, interleaved with
+this tree's, so that the figures side by side see the same machine load. ``--baseline none`` skips it.
+
 Usage::
 
-    python benchmarks/bench_fmu_step.py [--stop-time 10] [--h-internal H] [--repeat 3]
+    python benchmarks/bench_fmu_step.py [--stop-time 10] [--h-internal H] [--repeat 3] [--baseline main]
 
-Prints the best-of-``repeat`` wall time per step of each, the ratio simulate_fmu / loop per FMU, and the
-ratio LWR4plusElastic / LWR4plus of each way.
+Prints the best-of-``repeat`` wall time per step of each (and the CPU time of the loop's doStep calls
+alone, less sensitive to the machine's load), the ratio simulate_fmu / loop per FMU, the
+ratio LWR4plusElastic / LWR4plus of each way, and with a baseline the ratio baseline / this tree.
 """
 
 from __future__ import annotations
@@ -22,18 +28,26 @@ from __future__ import annotations
 import argparse
 import math
 import shutil
+import subprocess
+import tarfile
+import tempfile
 import time
+from pathlib import Path
 
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 
-from rcm_cosim.plants.build import fmu_path
+from rcm_cosim.plants.build import build_fmu, fmu_path
 
 ARMS = ("LWR4plus", "LWR4plusElastic")
 
 
-def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | None) -> float:
-    """Wall time [s] of the FMU2Slave loop (instantiate/initialise excluded)."""
+def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | None,
+              record: list | None = None) -> tuple[float, float]:
+    """Wall time [s] of the FMU2Slave loop (instantiate/initialise excluded) and CPU time [s] of this thread
+    in its doStep calls alone (the FMU's own step plus one ctypes call; CPU time, so that other processes on
+    a loaded machine count less than in the wall time); with ``record``, the link angles q [rad] after every step
+    are appended to it (inside the timed loop: for accuracy runs only)."""
     md = read_model_description(str(path))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     inputs = ([f"q_ref[{i}]" for i in range(1, 8)] + [f"qd_ref[{i}]" for i in range(1, 8)]
@@ -51,18 +65,23 @@ def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | No
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
     n = int(round(stop_time / h))
+    in_step = 0.0
     t0 = time.perf_counter()
     for k in range(n):
         t = k * h
         s = 0.05 * math.sin(2.0 * math.pi * 0.5 * t)
         c = 0.05 * 2.0 * math.pi * 0.5 * math.cos(2.0 * math.pi * 0.5 * t)
         fmu.setReal(vin, [q + s for q in q_start] + [c] * 7 + [0.0, 0.0, -1.0])
+        ta = time.thread_time()
         fmu.doStep(t, h)
-        fmu.getReal(vout)
+        in_step += time.thread_time() - ta
+        values = fmu.getReal(vout)
+        if record is not None:
+            record.append(values[:7])
     elapsed = time.perf_counter() - t0
     fmu.terminate()
     fmu.freeInstance()
-    return elapsed
+    return elapsed, in_step
 
 
 def run_simulate(path, stop_time: float, h: float, h_internal: float | None) -> float:
@@ -74,16 +93,77 @@ def run_simulate(path, stop_time: float, h: float, h_internal: float | None) -> 
     return time.perf_counter() - t0
 
 
-def measure(name: str, stop_time: float, h: float, h_internal: float | None, repeat: int) -> tuple[float, float]:
-    """Best-of-``repeat`` wall times [s] of the loop and of simulate_fmu for one FMU."""
-    path = fmu_path(name)
+def measure(path, stop_time: float, h: float, h_internal: float | None, repeat: int) -> tuple[float, float, float]:
+    """Best-of-``repeat`` wall times [s] of the loop, of simulate_fmu and of doStep alone for one FMU file."""
     unzipdir = extract(str(path))
     try:
-        slave = min(run_slave(path, unzipdir, stop_time, h, h_internal) for _ in range(repeat))
+        loops = [run_slave(path, unzipdir, stop_time, h, h_internal) for _ in range(repeat)]
+        slave, do_step = min(x[0] for x in loops), min(x[1] for x in loops)
         sim = min(run_simulate(path, stop_time, h, h_internal) for _ in range(repeat))
     finally:
         shutil.rmtree(unzipdir, ignore_errors=True)
-    return slave, sim
+    return slave, sim, do_step
+
+
+def accuracy(paths: dict, stop_time: float, h: float, refine: int) -> dict[str, tuple[float, float]]:
+    """Per arm: max |q - q_ref| [rad] over all steps and joints of this tree's FMU at its default h_internal
+    against a reference run with h_internal / ``refine`` (the integration error), and against the FMU of
+    ``paths`` at the default step (the change of the outputs between the two builds)."""
+    out = {}
+    for name in ARMS:
+        runs = {}
+        for key, path, h_int in (("default", fmu_path(name), None), ("other", paths[name], None),
+                                 ("reference", fmu_path(name), None)):
+            if key == "reference":
+                md = read_model_description(str(path))
+                h_int = float(next(v.start for v in md.modelVariables if v.name == "h_internal")) / refine
+            unzipdir = extract(str(path))
+            try:
+                runs[key] = []
+                run_slave(path, unzipdir, stop_time, h, h_int, record=runs[key])
+            finally:
+                shutil.rmtree(unzipdir, ignore_errors=True)
+        q = {k: [x for row in v for x in row] for k, v in runs.items()}
+        out[name] = (max(abs(a - b) for a, b in zip(q["default"], q["reference"])),
+                     max(abs(a - b) for a, b in zip(q["default"], q["other"])))
+    return out
+
+
+def build_baseline(rev: str, out: Path) -> dict[str, Path]:
+    """The arm FMUs built from the plant sources of git revision ``rev`` into ``out``."""
+    root = Path(__file__).resolve().parents[1]
+    archive = subprocess.run(["git", "-C", str(root), "archive", rev, "rcm_cosim/plants/sources"],
+                             capture_output=True, check=False)
+    if archive.returncode != 0:
+        raise SystemExit(f"--baseline {rev}: git archive failed: {archive.stderr.decode().strip()}")
+    src = out / "src"
+    src.mkdir()
+    tar = src / "sources.tar"
+    tar.write_bytes(archive.stdout)
+    with tarfile.open(tar) as t:
+        t.extractall(src, filter="data")
+    folder = src / "rcm_cosim" / "plants" / "sources"
+    return {name: build_fmu(folder / name, out / "fmus", force=True) for name in ARMS}
+
+
+def report(label: str, times: dict, stop_time: float, h: float, h_internal: float | None) -> None:
+    n = int(round(stop_time / h))
+    print(label)
+    for name, (slave, sim, do_step) in times.items():
+        md = read_model_description(str(fmu_path(name)))
+        own = {v.name: v.start for v in md.modelVariables}
+        detail = f"h_internal {h_internal or float(own['h_internal']):g} s"
+        if "control_rate" in own:
+            detail += f", joint control {float(own['control_rate']):g} Hz"
+        print(f"  {name} ({detail}):")
+        print(f"    FMU2Slave loop (setReal 17, doStep, getReal 41): {slave / n * 1e6:8.2f} us/step")
+        print(f"    fmpy.simulate_fmu (same FMU and horizon):        {sim / n * 1e6:8.2f} us/step")
+        print(f"    ratio simulate_fmu / FMU2Slave loop:            {sim / slave:8.2f}")
+        print(f"    doStep alone, thread CPU time (inside the loop): {do_step / n * 1e6:8.2f} us/step")
+    (ideal_loop, ideal_sim, _), (real_loop, real_sim, _) = times["LWR4plus"], times["LWR4plusElastic"]
+    print("  ratio LWR4plusElastic / LWR4plus:")
+    print(f"    FMU2Slave loop:                                 {real_loop / ideal_loop:8.2f}")
+    print(f"    fmpy.simulate_fmu:                              {real_sim / ideal_sim:8.2f}")
 
 
 def main(argv=None) -> None:
@@ -92,26 +172,43 @@ def main(argv=None) -> None:
     parser.add_argument("--h-internal", type=float, default=None,
                         help="internal step of both FMUs, s (default: each FMU's own)")
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--baseline", default="main",
+                        help="git revision whose plant sources are measured beside this tree's ('none': skip)")
+    parser.add_argument("--accuracy", type=int, default=0, metavar="N",
+                        help="instead of timing: max |dq| of the default h_internal against h_internal / N, "
+                             "and against the baseline build")
     args = parser.parse_args(argv)
+    if args.accuracy:
+        if args.baseline == "none":
+            parser.error("--accuracy compares with the baseline build: give --baseline REV")
+        with tempfile.TemporaryDirectory() as tmp:
+            result = accuracy(build_baseline(args.baseline, Path(tmp)), args.stop_time, 1e-3, args.accuracy)
+        print(f"{args.stop_time:g} s of the sine command, 1 ms steps; max |dq| over all steps and joints, rad")
+        for name, (err, change) in result.items():
+            print(f"  {name}: default h_internal vs h_internal/{args.accuracy}: {err:.3e}; "
+                  f"this tree vs baseline {args.baseline} (both default): {change:.3e}")
+        return
     h = 1e-3
     n = int(round(args.stop_time / h))
-    times = {name: measure(name, args.stop_time, h, args.h_internal, args.repeat) for name in ARMS}
+    with tempfile.TemporaryDirectory() as tmp:
+        builds = {"this tree": {name: fmu_path(name) for name in ARMS}}
+        if args.baseline != "none":
+            builds[f"baseline {args.baseline}"] = build_baseline(args.baseline, Path(tmp))
+        times: dict = {label: {} for label in builds}
+        for name in ARMS:  # interleaved: each arm of every build before the next arm
+            for label, paths in builds.items():
+                times[label][name] = measure(paths[name], args.stop_time, h, args.h_internal, args.repeat)
     internal = "each FMU's default" if args.h_internal is None else f"{args.h_internal:g} s"
     print(f"{n} steps of {h * 1e3:g} ms, h_internal = {internal}, best of {args.repeat}")
-    for name, (slave, sim) in times.items():
-        md = read_model_description(str(fmu_path(name)))
-        own = {v.name: v.start for v in md.modelVariables}
-        detail = f"h_internal {args.h_internal or float(own['h_internal']):g} s"
-        if "control_rate" in own:
-            detail += f", joint control {float(own['control_rate']):g} Hz"
-        print(f"{name} ({detail}):")
-        print(f"  FMU2Slave loop (setReal 17, doStep, getReal 41): {slave / n * 1e6:8.2f} us/step")
-        print(f"  fmpy.simulate_fmu (same FMU and horizon):        {sim / n * 1e6:8.2f} us/step")
-        print(f"  ratio simulate_fmu / FMU2Slave loop:            {sim / slave:8.2f}")
-    (ideal_loop, ideal_sim), (real_loop, real_sim) = times["LWR4plus"], times["LWR4plusElastic"]
-    print("ratio LWR4plusElastic / LWR4plus:")
-    print(f"  FMU2Slave loop:                                 {real_loop / ideal_loop:8.2f}")
-    print(f"  fmpy.simulate_fmu:                              {real_sim / ideal_sim:8.2f}")
+    for label in builds:
+        report(label, times[label], args.stop_time, h, args.h_internal)
+    if len(builds) == 2:
+        base = times[f"baseline {args.baseline}"]
+        print(f"ratio baseline {args.baseline} / this tree (> 1: this tree is faster):")
+        for name in ARMS:
+            ours = times["this tree"][name]
+            print(f"  {name}: FMU2Slave loop {base[name][0] / ours[0]:6.2f}, simulate_fmu "
+                  f"{base[name][1] / ours[1]:6.2f}, doStep alone {base[name][2] / ours[2]:6.2f}")
 
 
 if __name__ == "__main__":
