@@ -55,7 +55,8 @@ ERROR_RECORD = "run_error.json"
 KNOWN_OUTPUTS = (MARKER, ERROR_RECORD, "run_error.txt", "signals.csv", "summary.json", "replay.html", "*.png",
                  "table1.md", "table1.html", "table1.json", "cases", "no-servo-feedforward", "equal-gain", "pivot",
                  "analysis.json", "analysis.md", "index.md", "index.html", "parameters.md", "parameters.html",
-                 "table1", "stability", "stability.md", "stability.html", "xy", "xz")
+                 "table1", "stability", "stability.md", "stability.html", "xy", "xz",
+                 "runs", "runs.csv", "runs.parquet", "sweep.json", "sweep.md", "sweep.html", "robustness")
 
 
 class OutDirError(RcmCosimError):
@@ -155,15 +156,19 @@ class RunFolder:
         The output folder (made if missing).
     command : str
         What runs, for the lock, the marker and the messages (default: this process's command line).
+    keep : bool
+        Keep the folder's files (a resumed sweep adds to them): no ``previous/``; only the last
+        marker and error record go, as the folder is being worked on again.
 
     Use as a context manager: on a normal exit the marker is written (:meth:`complete`); on an
     exception an error record is written if none is there, the exception gets ``partial_dir`` (this
     folder) unless it has one, and the lock is released either way.
     """
 
-    def __init__(self, path, command: str | None = None):
+    def __init__(self, path, command: str | None = None, keep: bool = False):
         self.path = check_out(path)
         self.command = command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:])
+        self.keep = keep
         self.started = None
         self._fd = None
 
@@ -193,7 +198,11 @@ class RunFolder:
             raise OutDirError(f"--out {self.path}: cannot make the folder: {exc.strerror or exc}") from None
         self._lock()
         try:
-            self._set_aside()
+            if self.keep:
+                for name in (MARKER, ERROR_RECORD, "run_error.txt"):
+                    (self.path / name).unlink(missing_ok=True)
+            else:
+                self._set_aside()
         except BaseException:
             self.release()
             raise

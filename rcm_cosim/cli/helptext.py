@@ -42,6 +42,9 @@ EXAMPLES = {
         "rcm-cosim table1 --stop-time 0.3 --no-extras --seeds 2 --out out/table1-quick",
         "rcm-cosim table1 --plants ideal --no-extras --out out/table1-ideal   # the ideal plant only",
     ],
+    "sweep": [
+        "rcm-cosim sweep robustness --stop-time 0.2 --workers 2 --out out/sweep-quick",
+    ],
     "report": [
         "rcm-cosim report --out reports                     # about 40 minutes",
         "rcm-cosim report --only stability --out reports-stability",

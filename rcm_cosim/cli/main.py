@@ -17,6 +17,7 @@ from rcm_cosim import __version__, scenario
 from rcm_cosim.app import closedloop
 from rcm_cosim.app.outdir import RunFolder, check_out
 from rcm_cosim.app.progress import ProgressBar
+from rcm_cosim.app.sweep import run_sweep
 from rcm_cosim.app.table1 import DEFAULT_MASS_SCALE, DEFAULT_SEEDS, EXTRAS, PLANTS
 from rcm_cosim.cli.analyse import add_analyse_parser
 from rcm_cosim.cli.common import EPILOG, EXIT_OK, UsageError, run_command
@@ -30,6 +31,8 @@ from rcm_cosim.exchange.ssp import run_ssp
 from rcm_cosim.plants.build import build_fmus
 from rcm_cosim.reporting import replay
 from rcm_cosim.reporting.plots import result_figures
+from rcm_cosim.reporting.sweep import write_sweep_report
+from rcm_cosim.scenario.sweep import load_sweep, packaged_sweeps
 from rcm_cosim.studies import table1
 from rcm_cosim.studies.runner import run_report
 
@@ -212,6 +215,55 @@ def cmd_table1(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run every run of a sweep file on Dask and write runs.parquet, runs.csv, sweep.md and figures."""
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError("--workers and --scheduler: give one of them (the scheduler's cluster has its own workers)")
+    if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
+        raise UsageError(f"--stop-time must be a finite number > 0 (s), got {args.stop_time:g}")
+    check_out(args.out)
+    sweep = load_sweep(args.sweep, {} if args.stop_time is None else {"run.stop_time": args.stop_time})
+    with RunFolder(args.out, keep=args.resume), ProgressBar("sweep", quiet=args.quiet, unit="run") as bar:
+        outcome = run_sweep(sweep, args.out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                            keep_signals=args.keep_signals, on_progress=bar)
+        report = write_sweep_report(sweep, outcome.rows, args.out)
+    counts = ", ".join(f"{outcome.count(s)} {s}" for s in ("ok", "failed", "diverged"))
+    again = f" ({outcome.resumed} finished before, skipped)" if outcome.resumed else ""
+    print(f"{sweep.name}: {outcome.total} runs{again}: {counts}")
+    print(f"results in {args.out}: runs.parquet, runs.csv, {report.name}, runs/NNNNN/summary.json")
+    return EXIT_OK
+
+
+def _add_sweep_parser(sub) -> None:
+    p = sub.add_parser("sweep", **subparser_kwargs(
+        "sweep", "run a parameter sweep or Monte Carlo study of a scenario on Dask (a laptop or a cluster)",
+        "Run every run of a sweep file (a base scenario, fixed overrides, grid axes and random axes over any "
+        "scenario field by its dotted name, samples per grid point, a seed) on Dask distributed: a local cluster of "
+        "worker processes, or a running scheduler. Each run writes runs/NNNNN/summary.json; runs.parquet and "
+        "runs.csv hold one row per run (swept values, metrics, status ok / failed / diverged, message, wall time, "
+        "worker), rewritten as runs finish; sweep.md shows the metrics by grid point and against each random "
+        "axis. A failing run is recorded and the sweep goes on; a killed worker's runs are retried; Ctrl-C keeps "
+        "the finished runs and --resume runs the rest. Packaged sweeps: " + ", ".join(sorted(packaged_sweeps()))
+        + "."))
+    p.add_argument("sweep", metavar="SWEEP", help="a sweep file (.toml) or a packaged sweep's name")
+    p.add_argument("--out", default="out/sweep", help="output folder (default: out/sweep)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes of the local cluster (default: one per core)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="a running Dask scheduler (tcp://host:8786) instead of a local cluster; its workers must "
+                        "see --out and have rcm-cosim installed")
+    p.add_argument("--resume", action="store_true",
+                   help="keep --out's finished runs (their run.json) and run only the others (same sweep file)")
+    p.add_argument("--stop-time", type=float, default=None,
+                   help="override run.stop_time (s) of every run, for a quick look")
+    p.add_argument("--keep-signals", action="store_true",
+                   help="keep every run's signals.csv (default: only summary.json, to bound disk use)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
+    p.set_defaults(func=cmd_sweep)
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     """Run the packaged studies (or a folder of your own) and write their reports and an index."""
     with RunFolder(args.out):
@@ -320,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_parser(sub)
 
     _add_table1_parser(sub)
+
+    _add_sweep_parser(sub)
 
     p = sub.add_parser("report", **subparser_kwargs(
         "report", "run the studies (Table 1, stability) and write reports/ (Markdown, HTML, figures)",

@@ -1,0 +1,156 @@
+"""The sweep engine (rcm_cosim.app.sweep) on Dask: a 4-run sweep end to end, a failing run recorded,
+--resume, a killed worker's runs retried, the same results with 1 and 2 workers.
+
+One LocalCluster of 2 worker processes serves the module (its start and the workers' first run, which
+imports the package and loads the FMUs, take a few seconds); the runs are 0.1 s of simulated time."""
+
+import json
+import os
+import signal
+import threading
+import time
+
+import pyarrow.parquet as pq
+import pytest
+
+from rcm_cosim.app import sweep as engine
+from rcm_cosim.scenario.sweep import parse_sweep
+
+distributed = pytest.importorskip("distributed")
+
+FOUR = """\
+scenario = "experiment-two-sine"
+[set]
+"run.stop_time" = 0.1
+[grid]
+"controller.kind" = ["mpc", "mpc-fuzzy"]
+[random]
+"plant.seed" = { integers = [0, 1000000] }
+"plant.mass_scale" = { uniform = [0.0, 0.1] }
+[sweep]
+samples = 2
+seed = 7
+"""
+
+# the start configuration's IK gets one iteration and no restart: at a zero tolerance it cannot converge
+FAILING = """\
+scenario = "experiment-two-sine"
+[set]
+"run.stop_time" = 0.1
+"controller.ik.max_iter" = 1
+"controller.ik.restarts" = 0
+[grid]
+"controller.ik.tol_p" = [1e-6, 0.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def client():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=50) as cluster, distributed.Client(cluster) as c:
+        yield c
+
+
+def _metrics(rows):
+    return [{k: v for k, v in r.items() if k not in ("wall_time_s", "worker")} for r in rows]
+
+
+def test_a_four_run_sweep_end_to_end(client, tmp_path):
+    sweep = parse_sweep(FOUR, "four.toml")
+    seen = []
+    out = engine.run_sweep(sweep, tmp_path, client=client, on_progress=lambda *a: seen.append(a))
+    assert out.total == 4 and [r["index"] for r in out.rows] == [0, 1, 2, 3]
+    assert [r["status"] for r in out.rows] == ["ok"] * 4, [r["message"] for r in out.rows]
+    table = pq.read_table(tmp_path / "runs.parquet").to_pylist()
+    assert tuple(table[0]) == engine.columns(sweep)
+    assert _metrics(table) == _metrics(out.rows)
+    assert (tmp_path / "runs.csv").read_text().splitlines()[0].split(",") == list(engine.columns(sweep))
+    for r in out.rows:
+        folder = engine.run_folder(tmp_path, r["index"])
+        summary = json.loads((folder / "summary.json").read_text())
+        assert r["rmse_traj_mm"] == summary["rmse_traj_mm"] and r["peak_wall_force_n"] == summary["peak_wall_force_n"]
+        assert summary["plant"]["seed"] == r["plant.seed"]  # the run ran with its drawn value
+        assert summary["configuration"]["controller"]["kind"] == r["controller.kind"]
+        assert not (folder / "signals.csv").exists()  # only with keep_signals
+        assert r["worker"].startswith("tcp://") and r["wall_time_s"] > 0
+    assert out.rows[0]["plant.seed"] == out.rows[2]["plant.seed"] != out.rows[1]["plant.seed"]
+    assert seen[-1][1:] == (4, 4) and seen[-1][0].startswith("4 ok, 0 failed, 0 diverged")
+
+
+def test_a_failing_run_is_recorded_and_the_sweep_goes_on(client, tmp_path):
+    out = engine.run_sweep(parse_sweep(FAILING, "failing.toml"), tmp_path, client=client, keep_signals=True)
+    ok, bad = out.rows
+    assert ok["status"] == "ok" and ok["rmse_traj_mm"] > 0
+    assert bad["status"] == "failed" and bad["rmse_traj_mm"] is None
+    assert "start pose unreachable" in bad["message"]
+    assert json.loads((engine.run_folder(tmp_path, 1) / engine.RECORD).read_text())["status"] == "failed"
+    assert (engine.run_folder(tmp_path, 0) / "signals.csv").exists()  # keep_signals
+
+
+def test_resume_runs_only_the_runs_not_finished(client, tmp_path):
+    sweep = parse_sweep(FOUR, "four.toml")
+    first = engine.run_sweep(sweep, tmp_path, client=client)
+    (engine.run_folder(tmp_path, 2) / engine.RECORD).unlink()  # as if interrupted during run 2
+    kept = {i: (engine.run_folder(tmp_path, i) / engine.RECORD).stat().st_mtime_ns for i in (0, 1, 3)}
+    again = engine.run_sweep(sweep, tmp_path, client=client, resume=True)
+    assert again.resumed == 3 and _metrics(again.rows) == _metrics(first.rows)
+    assert {i: (engine.run_folder(tmp_path, i) / engine.RECORD).stat().st_mtime_ns for i in kept} == kept
+    assert (engine.run_folder(tmp_path, 2) / engine.RECORD).exists()
+    # another sweep into the same folder is refused, as is a folder without a sweep
+    with pytest.raises(engine.SweepRunError, match="holds another sweep"):
+        engine.run_sweep(parse_sweep(FOUR.replace("seed = 7", "seed = 8"), "four.toml"), tmp_path, client=client,
+                         resume=True)
+    with pytest.raises(engine.SweepRunError, match="holds no sweep to resume"):
+        engine.run_sweep(sweep, tmp_path / "empty", client=client, resume=True)
+
+
+def _kill_when_running(client, prefix: str, killed: list, timeout: float = 60.0) -> None:
+    """Kill (SIGKILL) the worker process that computes the task whose key starts with ``prefix``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        for address, keys in client.processing().items():
+            if any(str(k).startswith(prefix) for k in keys):
+                pid = client.run(os.getpid, workers=[address])[address]
+                time.sleep(0.5)  # into the run itself
+                os.kill(pid, signal.SIGKILL)
+                killed.append(address)
+                return
+        time.sleep(0.05)
+
+
+def test_a_killed_workers_run_is_retried_on_another_worker(client, tmp_path):
+    # run 1 is long (3 s of simulated time): its worker is killed while it runs
+    text = FOUR.replace('[grid]\n"controller.kind" = ["mpc", "mpc-fuzzy"]',
+                        '[grid]\n"run.stop_time" = [0.1, 3.0]').replace('"run.stop_time" = 0.1\n[grid]', '[grid]')
+    text = text.replace("samples = 2", "samples = 1")
+    sweep = parse_sweep(text, "kill.toml")
+    killed = []
+    watcher = threading.Thread(target=_kill_when_running, args=(client, "rcm-sweep-run-00001", killed))
+    watcher.start()
+    out = engine.run_sweep(sweep, tmp_path, client=client)
+    watcher.join()
+    assert killed, "the long run was never seen running"
+    long_run = out.rows[1]
+    assert long_run["status"] == "ok", long_run["message"]
+    assert long_run["worker"] != killed[0]  # finished elsewhere (another worker, or the restarted one)
+    assert json.loads((engine.run_folder(tmp_path, 1) / "summary.json").read_text())["rmse_traj_mm"] == \
+        long_run["rmse_traj_mm"]
+    client.wait_for_workers(2, timeout=60)  # the nanny restarts the killed one for the next tests
+
+
+def test_the_results_do_not_depend_on_the_number_of_workers(client, tmp_path):
+    sweep = parse_sweep(FOUR, "four.toml")
+    two = engine.run_sweep(sweep, tmp_path / "two", client=client)
+    one = engine.run_sweep(sweep, tmp_path / "one", workers=1)  # its own LocalCluster of one process
+    assert len({r["worker"] for r in one.rows}) == 1
+    assert _metrics(one.rows) == _metrics(two.rows)
+    assert all(r["status"] == "ok" for r in one.rows)
+
+
+def test_run_one_records_a_failure_outside_dask(tmp_path):
+    from rcm_cosim.scenario import load, replace
+
+    s = replace(load("experiment-two-sine"), **{"run.stop_time": 0.1, "robot.fmu.no_such_variable": 1.0})
+    row = engine.run_one(s, 5, tmp_path / "r")
+    assert row["index"] == 5 and row["status"] == "failed" and "no_such_variable" in row["message"]
+    assert json.loads((tmp_path / "r" / engine.RECORD).read_text()) == row
