@@ -41,7 +41,9 @@ import io
 import json
 import logging
 import os
+import signal
 import socket
+import threading
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -257,9 +259,28 @@ def connect(workers: int | None = None, scheduler: str | None = None, client=Non
             yield c
         return
     n = workers or os.cpu_count() or 1
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as c:
+    with _sigint_ignored():  # the processes started now inherit it: Ctrl-C stops the client, which stops them
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+    with cluster, Client(cluster) as c:
         yield c
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while the block runs (in the main thread; elsewhere nothing changes).
+
+    A terminal's Ctrl-C goes to every process of its group; worker processes started with SIGINT ignored
+    keep ignoring it (Python and asyncio install no handler of their own then), so only this process
+    stops, cancels the runs and closes the cluster, without a traceback from every worker."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def _lost(run: SweepRun, exc: BaseException) -> dict:
