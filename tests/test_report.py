@@ -40,7 +40,7 @@ def test_packaged_studies_found_without_a_checkout(tmp_path, monkeypatch):
     """The packaged studies are modules of the package: found from any working directory."""
     monkeypatch.chdir(tmp_path)
     studies = discover()
-    assert list(studies) == ["table1", "stability"]
+    assert list(studies) == ["table1", "stability", "robustness"]
     assert all(callable(m.run_study) for m in studies.values())
 
 

@@ -376,13 +376,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep_parser(sub)
 
     p = sub.add_parser("report", **subparser_kwargs(
-        "report", "run the studies (Table 1, stability) and write reports/ (Markdown, HTML, figures)",
+        "report", "run the studies (Table 1, stability, robustness) and write reports/ (Markdown, HTML, figures)",
         "Run the packaged studies (Table 1; the stability analysis of experiment two in both planes with its "
-        "cross-checks), or the study files of --studies, and write a report per study, an index and every "
+        "cross-checks; the robustness sweep, on a local Dask cluster), or the study files of --studies, and write "
+        "a report per study, an index and every "
         "packaged scenario's parameters, in Markdown and HTML. A progress bar per study shows its stages."))
     p.add_argument("--out", default="reports", help="output folder (default: reports)")
     p.add_argument("--studies", default=None, metavar="DIR",
-                   help="a folder of your own study files instead of the packaged studies (table1, stability)")
+                   help="a folder of your own study files instead of the packaged studies (table1, stability, "
+                        "robustness)")
     p.add_argument("--only", nargs="+", default=None, help="run only these studies (file stems)")
     p.add_argument("--quiet", action="store_true", help="no progress bars (there are none when stderr is not a terminal)")
     p.set_defaults(func=cmd_report)

@@ -219,7 +219,8 @@ def _markdown(sweep: Sweep, response: SweepResponse, figures: list[Path]) -> str
               "Random axes (one draw per sample, the same draws at every grid point): "
               + (", ".join(f"`{k}` {d} {list(p)}" for k, (d, p) in sweep.random.items()) or "none") + ".", ""]
     for m in response.metrics:
-        lines += [f"## {_label(m)}", "", "| grid point | n | mean | std | min | median | max |", "|---|---|---|---|---|---|---|"]
+        lines += [f"## {_label(m)}", "", "| grid point | n | mean | std | min | median | max |",
+                  "|---|---|---|---|---|---|---|"]
         for p in response.points:
             s = response.stats[m][p]
             lines.append(f"| {p} | {s['n']} | {_num(s['mean'])} | {_num(s['std'])} | {_num(s['min'])} | "

@@ -4,7 +4,8 @@ A study is a module with a function ``run_study(out_dir) -> list of files`` (the
 returns is the study's report) and optionally a ``TITLE``; a ``run_study`` that also takes
 ``on_progress`` is told how far it is (:data:`rcm_cosim.app.progress.ProgressFn`), and the report shows
 a progress bar per study. The packaged studies are the modules named in
-:data:`PACKAGED` (``rcm_cosim.studies.table1``, ``rcm_cosim.studies.stability``); a folder of a user's own
+:data:`PACKAGED` (``rcm_cosim.studies.table1``, ``rcm_cosim.studies.stability``,
+``rcm_cosim.studies.robustness``); a folder of a user's own
 study files can be passed instead. Each runs into ``<out>/<study>/``; the index lists every study with its
 files, figures inline, the package version and the parameters (every packaged scenario, fully resolved).
 HTML copies are written next to the Markdown.
@@ -25,7 +26,7 @@ from rcm_cosim.scenario import load, packaged
 
 
 #: The packaged studies, in the order the report runs them (modules of this package).
-PACKAGED = ("table1", "stability")
+PACKAGED = ("table1", "stability", "robustness")
 
 
 def discover(studies_dir=None) -> dict[str, object]:
