@@ -293,8 +293,12 @@ def build_system(scenario: Scenario, fmus: dict | None = None, robot=None, q_sta
 
 
 def simulate(scenario: Scenario, out_dir=None, progress="auto", fmus: dict | None = None,
-             check: bool = True) -> Result:
-    """Run a scenario's closed loop; with `out_dir`, also write signals.csv and summary.json."""
+             check: bool = True, observers=()) -> Result:
+    """Run a scenario's closed loop; with `out_dir`, also write signals.csv and summary.json.
+
+    ``observers``: more recording observers (``observer(recording, rows)``, rcm_cosim.cosim.recording)
+    beside the metrics' own; one that raises KeyboardInterrupt stops the run as interrupted (a sweep's
+    stop request, rcm_cosim.app.sweep.StopFlag)."""
     fmus = ensure_fmus() if fmus is None else fmus
     robot = robot_mod.load(scenario.tool_length)
     q_start = start_configuration(scenario, robot)
@@ -307,7 +311,7 @@ def simulate(scenario: Scenario, out_dir=None, progress="auto", fmus: dict | Non
     running = RunningErrors()
     force = RunningForce() if scenario.patient.wall else None
     rec = Master(progress=progress).run(system, scenario.stop_time, scenario.step, out_dir=out_dir,
-                                        observers=[running] + ([force] if force else []))
+                                        observers=[running] + ([force] if force else []) + list(observers))
     _raise_safety_stop(rec, out_dir)
     kept = rec.kept()
     e_traj, e_rcm = errors(kept.vector("lwr.p_tip", 3), kept.vector("lwr.u_tool", 3),

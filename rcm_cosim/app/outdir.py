@@ -56,7 +56,8 @@ KNOWN_OUTPUTS = (MARKER, ERROR_RECORD, "run_error.txt", "signals.csv", "summary.
                  "table1.md", "table1.html", "table1.json", "cases", "no-servo-feedforward", "equal-gain", "pivot",
                  "analysis.json", "analysis.md", "index.md", "index.html", "parameters.md", "parameters.html",
                  "table1", "stability", "stability.md", "stability.html", "xy", "xz",
-                 "runs", "runs.csv", "runs.parquet", "sweep.json", "sweep.md", "sweep.html", "robustness")
+                 "runs", "runs.csv", "runs.parquet", "sweep.json", "sweep.md", "sweep.html", "robustness",
+                 ".rcm-cosim.stop", ".dask-scratch")
 
 
 class OutDirError(RcmCosimError):

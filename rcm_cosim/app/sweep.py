@@ -41,6 +41,7 @@ import io
 import json
 import logging
 import os
+import shutil
 import signal
 import socket
 import threading
@@ -54,7 +55,8 @@ import pyarrow.parquet as pq
 from rcm_cosim import __version__
 from rcm_cosim.app.closedloop import SafetyStop, simulate
 from rcm_cosim.app.metrics import Metrics, WallForce
-from rcm_cosim.app.outdir import write_atomic
+from rcm_cosim.app.interrupt import Interrupted
+from rcm_cosim.app.outdir import write_atomic, write_error_record
 from rcm_cosim.app.progress import ProgressFn
 from rcm_cosim.cosim.errors import CosimError
 from rcm_cosim.errors import RcmCosimError
@@ -62,8 +64,8 @@ from rcm_cosim.plants.build import ensure_fmus
 from rcm_cosim.scenario import Scenario
 from rcm_cosim.scenario.sweep import Sweep, SweepRun, expand
 
-__all__ = ["METRICS", "RECORD", "STATUSES", "SweepOutcome", "SweepRunError", "columns", "run_folder", "run_one",
-           "run_sweep"]
+__all__ = ["METRICS", "RECORD", "STATUSES", "StopFlag", "SweepOutcome", "SweepRunError", "columns", "connect",
+           "run_folder", "run_one", "run_sweep", "run_tasks"]
 
 #: The metrics of summary.json a row holds (mm; the wall force in N, None without the wall).
 METRICS = tuple(f.name for f in fields(Metrics)) + WallForce.FIELDS
@@ -71,6 +73,8 @@ STATUSES = ("ok", "failed", "diverged")
 #: A run's row in its folder, written last (a folder with it holds a finished run).
 RECORD = "run.json"
 PLAN = "sweep.json"
+#: The stop request's file (:class:`StopFlag`) and the local workers' scratch folder, in the output folder.
+STOP_FILE, SCRATCH = ".rcm-cosim.stop", ".dask-scratch"
 #: Seconds between two rewrites of runs.csv and runs.parquet while runs finish.
 WRITE_EVERY = 2.0
 
@@ -109,18 +113,47 @@ def _status(exc: Exception) -> str:
     return "failed"
 
 
-def run_one(scenario: Scenario, index: int, folder, keep_signals: bool = False) -> dict:
+class StopFlag:
+    """A run's recording observer that stops it as interrupted once the file ``path`` exists.
+
+    How the client stops the runs that are going on in worker processes (whose task threads no signal
+    reaches): it creates the file; each run looks for it at most every :attr:`EVERY` s, on a chunk of
+    recorded rows, and raises :class:`~rcm_cosim.app.interrupt.Interrupted`, so the master writes the
+    run's partial results and run_error.json and closes its FMUs, as for Ctrl-C in one run."""
+
+    EVERY = 0.2  # s
+
+    def __init__(self, path):
+        self.path = None if path is None else str(path)
+        self._next = 0.0
+
+    def raised(self) -> bool:
+        return self.path is not None and os.path.exists(self.path)
+
+    def __call__(self, recording, rows) -> None:
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + self.EVERY
+            if self.raised():
+                raise Interrupted(signal.SIGINT)
+
+
+def run_one(scenario: Scenario, index: int, folder, keep_signals: bool = False, stop_file=None) -> dict | None:
     """Run one scenario into ``folder`` and return its row (and write it there as :data:`RECORD`).
 
     Never raises for a run that fails: the error is the row's ``status`` and ``message`` (any
-    exception but an interruption, so one bad run does not stop a sweep).
+    exception but an interruption, so one bad run does not stop a sweep). ``stop_file``: the
+    :class:`StopFlag` file; a run stopped by it (or not started, as it was there) returns None.
 
     Returns
     -------
-    dict
+    dict or None
         ``index``, the metrics (:data:`METRICS`; None for a run that did not finish), ``status``,
         ``message``, ``wall_time_s`` (s) and ``worker``.
     """
+    stop = StopFlag(stop_file)
+    if stop.raised():
+        return None
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     for old in (RECORD, "summary.json", "signals.csv"):  # a rerun (resume, a lost worker) starts clean
@@ -128,9 +161,12 @@ def run_one(scenario: Scenario, index: int, folder, keep_signals: bool = False) 
     t0 = time.perf_counter()
     status, message, metrics = "ok", "", dict.fromkeys(METRICS)
     try:
-        simulate(scenario, out_dir=folder, progress=False)
+        simulate(scenario, out_dir=folder, progress=False, observers=[stop])
         summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
         metrics = {k: summary.get(k) for k in METRICS}
+    except KeyboardInterrupt as exc:  # stopped: the master wrote its record, this one covers the set-up
+        write_error_record(folder, exc)
+        return None
     except Exception as exc:  # noqa: BLE001 - every failure of one run is that run's result
         status = _status(exc)
         message = str(exc) if isinstance(exc, RcmCosimError) else f"{type(exc).__name__}: {exc}"
@@ -242,9 +278,10 @@ def _prepare(sweep: Sweep, out: Path, runs: list, resume: bool) -> dict:
 
 
 @contextlib.contextmanager
-def connect(workers: int | None = None, scheduler: str | None = None, client=None):
+def connect(workers: int | None = None, scheduler: str | None = None, client=None, scratch=None):
     """A ``distributed.Client``: the caller's, one to ``scheduler``, or to a new LocalCluster of
-    ``workers`` processes (default: one per core) closed on exit."""
+    ``workers`` processes (default: one per core) closed on exit, whose workers keep their files in
+    ``scratch`` (removed on exit; default Dask's, under the temporary folder)."""
     from distributed import Client, LocalCluster  # noqa: PLC0415 - heavy: only when a sweep runs
 
     if client is not None:
@@ -258,12 +295,21 @@ def connect(workers: int | None = None, scheduler: str | None = None, client=Non
         with c:
             yield c
         return
+    import dask  # noqa: PLC0415 - heavy: only when a sweep runs
+
     n = workers or os.cpu_count() or 1
-    with _sigint_ignored():  # the processes started now inherit it: Ctrl-C stops the client, which stops them
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
-    with cluster, Client(cluster) as c:
-        yield c
+    extra = {} if scratch is None else {"local_directory": str(scratch)}
+    place = {} if scratch is None else {"temporary-directory": str(scratch)}  # nothing left in the system's
+    try:
+        with dask.config.set(place):  # also for a worker the nanny restarts later
+            with _sigint_ignored():  # the processes started now inherit it
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                       silence_logs=logging.ERROR, **extra)
+            with cluster, Client(cluster) as c:
+                yield c
+    finally:
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
 
 
 @contextlib.contextmanager
@@ -347,7 +393,7 @@ def run_sweep(sweep: Sweep, out_dir, workers: int | None = None, scheduler: str 
     if todo:
         ensure_fmus()  # built once here, not by every worker at once (the workers find them up to date)
         try:
-            with connect(workers, scheduler, client) as c:
+            with connect(workers, scheduler, client, scratch=out / SCRATCH) as c:
                 _submit_all(c, todo, scenarios, out, keep_signals, tables, on_progress, len(runs))
         except KeyboardInterrupt as exc:
             tables.write()
@@ -359,35 +405,66 @@ def run_sweep(sweep: Sweep, out_dir, workers: int | None = None, scheduler: str 
     return outcome
 
 
-def _submit_all(client, todo, scenarios, out, keep_signals, tables, on_progress, total) -> None:
-    from distributed import as_completed  # noqa: PLC0415 - heavy: only when a sweep runs
+def run_tasks(client, fn, items: list, on_result, stop_file, key: str = "rcm-task",
+              wait_s: float = 60.0) -> None:
+    """``fn(item, stop_file)`` of every item on the client's workers; ``on_result(i, result)`` in the
+    caller as each finishes (in any order). A task that raised on the Dask side (its workers died too
+    often: ``distributed.KilledWorker``) gives ``on_result(i, exc)``.
 
-    by_key = {}
-    for r in todo:
-        fut = client.submit(run_one, scenarios[r.index], r.index, str(run_folder(out, r.index)), keep_signals,
-                            key=f"rcm-sweep-run-{r.index:05d}-{os.getpid()}-{id(tables)}", pure=False)
-        by_key[fut.key] = (fut, r)
+    On an interruption (KeyboardInterrupt, :class:`~rcm_cosim.app.interrupt.Interrupted`) the file
+    ``stop_file`` is made (:class:`StopFlag`: the running tasks stop as interrupted, the others start
+    nothing), the tasks are waited for (at most ``wait_s`` s) and cancelled, and the exception re-raised.
+    """
+    from distributed import as_completed, wait  # noqa: PLC0415 - heavy: only when runs go to Dask
+
+    Path(stop_file).unlink(missing_ok=True)
+    tag = f"{os.getpid()}-{time.monotonic_ns()}"
+    futures = [client.submit(fn, item, str(stop_file), key=f"{key}-{i:05d}-{tag}", pure=False)
+               for i, item in enumerate(items)]
+    index = {f.key: i for i, f in enumerate(futures)}
+    try:
+        for fut in as_completed(futures):
+            try:
+                result = fut.result()
+            except Exception as exc:  # noqa: BLE001 - KilledWorker and the like: the caller records it
+                result = exc
+            on_result(index[fut.key], result)
+    except BaseException:
+        Path(stop_file).touch()
+        try:
+            wait(futures, timeout=wait_s)
+        except BaseException:  # noqa: BLE001 - a second Ctrl-C, a time-out: stop waiting
+            pass
+        client.cancel(futures)
+        raise
+    finally:
+        Path(stop_file).unlink(missing_ok=True)
+
+
+def _sweep_task(item, stop_file):
+    """One run of a sweep on a worker: :func:`run_one`."""
+    scenario, index, folder, keep_signals = item
+    return run_one(scenario, index, folder, keep_signals, stop_file)
+
+
+def _submit_all(client, todo, scenarios, out, keep_signals, tables, on_progress, total) -> None:
     last = [0, 0.0]
-    futures = [f for f, _ in by_key.values()]
+    slots = sum(client.nthreads().values()) or 1
 
     def tell():
         if on_progress is None:
             return
         counts = {s: sum(1 for x in tables.rows.values() if x["status"] == s) for s in STATUSES}
-        running = min(_running(client, last), total - len(tables.rows))
+        running = min(_running(client, last), slots, total - len(tables.rows))
         on_progress(f"{counts['ok']} ok, {counts['failed']} failed, {counts['diverged']} diverged, {running} running",
                     len(tables.rows), total)
 
+    def take(i, result):
+        if result is None:  # stopped by an interruption: no row, --resume reruns it
+            return
+        tables.add(_lost(todo[i], result) if isinstance(result, BaseException) else result)
+        tell()
+
     tell()
-    try:
-        for fut in as_completed(futures):
-            _, run = by_key[fut.key]
-            try:
-                row = fut.result()
-            except Exception as exc:  # noqa: BLE001 - KilledWorker and the like: the run's row says so
-                row = _lost(run, exc)
-            tables.add(row)
-            tell()
-    except BaseException:
-        client.cancel(futures)
-        raise
+    items = [(scenarios[r.index], r.index, str(run_folder(out, r.index)), keep_signals) for r in todo]
+    run_tasks(client, _sweep_task, items, take, out / STOP_FILE, key="rcm-sweep-run")

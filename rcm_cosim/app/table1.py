@@ -44,13 +44,11 @@ margins of both controllers' linearised loops (``rcm_cosim.stability``) and has
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
-import multiprocessing
-import os
 import signal
 import statistics
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -59,9 +57,11 @@ from rcm_cosim.app.closedloop import simulate
 from rcm_cosim.app.interrupt import Interrupted
 from rcm_cosim.app.outdir import write_error_record
 from rcm_cosim.app.progress import ProgressFn
+from rcm_cosim.app.sweep import SCRATCH, STOP_FILE, StopFlag, connect, run_tasks
 from rcm_cosim.cosim.errors import CosimError
 from rcm_cosim.errors import RcmCosimError, fmt
 from rcm_cosim.laws.mpc import ratio_for_gain
+from rcm_cosim.plants.build import ensure_fmus
 from rcm_cosim.scenario import load, replace
 
 # (experiment, trajectory, controller) -> (RMSE_traj, RMSE_rcm), mm: Table 1 of the paper
@@ -426,6 +426,7 @@ class Job:
     mass_scale: float = 0.0
     figures: bool = True
     keep_signals: bool = False
+    stop_file: str | None = None  # on Dask: the stop request (rcm_cosim.app.sweep.StopFlag)
 
     @property
     def label(self) -> str:
@@ -447,7 +448,8 @@ def _run_case(job: Job):
     scenario = job.scenario()
     record = {"seed": job.seed}
     try:
-        result = simulate(scenario, out_dir=job.out_dir, progress=False)
+        result = simulate(scenario, out_dir=job.out_dir, progress=False,
+                          observers=[StopFlag(job.stop_file)] if job.stop_file else ())
     except KeyboardInterrupt as exc:  # the case's folder says it is partial (the master's record, or this)
         if not (Path(job.out_dir) / "summary.json").exists():  # else it finished just before the signal
             write_error_record(job.out_dir, exc)
@@ -464,69 +466,57 @@ def _run_case(job: Job):
     return {**record, "error": None}, scenario.name, scenario.controller.kind
 
 
-# -- the worker processes: Ctrl-C goes to the parent only; the parent stops a worker with SIGTERM ---------
+# -- the runs on Dask (rcm_cosim.app.sweep's engine): Ctrl-C goes to the parent, which stops the running runs --
 
-_worker = {"in_case": False, "stop": False}
-
-
-def _on_sigterm(signum, frame):
-    """In a worker: stop the running case as an interruption (the master writes its partial results);
-    between cases, only remember to start no other."""
-    _worker["stop"] = True
-    if _worker["in_case"]:
-        _worker["in_case"] = False
-        raise Interrupted(signum)
-
-
-def _worker_init(pids) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the terminal sends Ctrl-C to the whole group
-    signal.signal(signal.SIGTERM, _on_sigterm)
-    pids.put(os.getpid())
-
-
-def _worker_case(args):
-    """:func:`_run_case` in a worker; ``None`` for a case not run or stopped (its folder says which)."""
-    if _worker["stop"]:
+def _dask_case(job: Job, stop_file: str):
+    """:func:`_run_case` on a Dask worker; None for a case stopped by an interruption (its folder says so:
+    the master's record, or :func:`_run_case`'s) or not started because of one."""
+    if StopFlag(stop_file).raised():
         return None
-    _worker["in_case"] = True
     try:
-        return _run_case(args)
-    except Interrupted:
+        return _run_case(dataclasses.replace(job, stop_file=stop_file))
+    except KeyboardInterrupt:
         return None
-    finally:
-        _worker["in_case"] = False
 
 
-def _run_parallel(work: list, jobs: int, report) -> list:
-    """:func:`_run_case` of every item in `jobs` processes, in `work`'s order; ``report(done, i)`` hears of
-    each finished case (they finish out of order). On an interruption (KeyboardInterrupt or
-    :class:`Interrupted`) the pending cases are cancelled, the running ones stopped (their partial
-    results and run_error.json written), the workers joined, and the exception re-raised with
-    ``finished`` (how many cases were done)."""
-    ctx = multiprocessing.get_context()
-    pids = ctx.SimpleQueue()
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init, initargs=(pids,))
-    futures = {pool.submit(_worker_case, w): i for i, w in enumerate(work)}
+def _lost_case(job: Job, exc: BaseException):
+    """The record of a case whose worker died too often (Dask gave up on it): an error, like a failed run."""
+    s = job.scenario()
+    return ({"seed": job.seed, "error": f"the run's worker died while running it, too often to retry "
+                                        f"({type(exc).__name__}: {exc})"}, s.name, s.controller.kind)
+
+
+def _run_parallel(work: list, jobs: int, report, scheduler: str | None = None) -> list:
+    """:func:`_run_case` of every item on Dask (`jobs` local worker processes, or the cluster of
+    `scheduler`: rcm_cosim.app.sweep.connect), in `work`'s order; ``report(done, i)`` hears of each
+    finished case (they finish out of order). On an interruption (KeyboardInterrupt or
+    :class:`Interrupted`) the running cases are stopped (their partial results and run_error.json
+    written: rcm_cosim.app.sweep.run_tasks), the others not started, and the exception re-raised with
+    ``finished`` (how many cases were done). A case that raises (not a run's failure, which is its
+    record) stops the others the same way and is re-raised."""
+    from distributed import KilledWorker  # noqa: PLC0415 - heavy: only when runs go to Dask
+
+    out = Path(work[0].out_dir).parents[2]  # out/<group>/<plant>/<case>
     done = [None] * len(work)
+    count = [0]
+
+    def take(i, result):
+        if isinstance(result, KilledWorker):
+            result = _lost_case(work[i], result)
+        elif isinstance(result, BaseException):
+            raise result
+        done[i] = result
+        count[0] += 1
+        report(count[0], i)
+
+    ensure_fmus()  # built once here, not by every worker at once
     try:
-        for n, fut in enumerate(as_completed(futures), start=1):
-            done[futures[fut]] = fut.result()
-            report(n, futures[fut])
+        with connect(None if scheduler else jobs, scheduler, scratch=out / SCRATCH) as client:
+            run_tasks(client, _dask_case, work, take, out / STOP_FILE, key="rcm-table1-run")
     except KeyboardInterrupt as exc:
-        pool.shutdown(wait=False, cancel_futures=True)
-        while not pids.empty():
-            try:
-                os.kill(pids.get(), signal.SIGTERM)
-            except ProcessLookupError:
-                pass
-        pool.shutdown(wait=True)
         exc.finished = _finished(work)
         raise
-    except BaseException:  # a case failed: start no other, let the running ones end
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
-    if any(d is None for d in done):  # a worker was stopped from outside (SIGTERM to it alone)
+    if any(d is None for d in done):  # a run was stopped from outside (its stop file made by hand)
         raise Interrupted(signal.SIGTERM)
     return done
 
@@ -650,7 +640,7 @@ def run_count(cases=CASES, extras=True, seeds: int = DEFAULT_SEEDS, extra_seeds:
     return n
 
 
-def _run_all(work: list, jobs: int, on_progress: ProgressFn | None) -> list:
+def _run_all(work: list, jobs: int, on_progress: ProgressFn | None, scheduler: str | None = None) -> list:
     """Results of :func:`_run_case` for every :class:`Job` of ``work``, in its order; each run is
     reported to ``on_progress`` here, in the parent."""
     total = len(work)
@@ -659,8 +649,8 @@ def _run_all(work: list, jobs: int, on_progress: ProgressFn | None) -> list:
         if on_progress is not None:
             on_progress(work[i].label if i < total else "done", done, total)
 
-    if jobs > 1:
-        return _run_parallel(work, jobs, report)
+    if jobs > 1 or scheduler is not None:
+        return _run_parallel(work, jobs, report, scheduler)
     done = []
     try:
         for i, w in enumerate(work):
@@ -735,8 +725,9 @@ def _extras(plan: Plan, groups: dict, rows: list) -> dict:
 
 def run_table1(out_dir, stop_time: float | None = None, jobs: int = 2, cases=CASES, extras=True,
                on_progress: ProgressFn | None = None, seeds: int = DEFAULT_SEEDS, extra_seeds: int | None = None,
-               mass_scale: float | None = None, plants=PLANTS, keep_signals: bool = False) -> Table1:
-    """Run the cases on both plants (in `jobs` processes) into `out_dir`.
+               mass_scale: float | None = None, plants=PLANTS, keep_signals: bool = False,
+               scheduler: str | None = None) -> Table1:
+    """Run the cases on both plants (in `jobs` processes, on Dask) into `out_dir`.
 
     Each run goes to ``out_dir/<group>/<plant>/<case>`` with its signals.csv and summary.json
     (:func:`folder`: ``<group>`` is ``cases`` for the eight cases, else the extra's name; ``<plant>`` is
@@ -749,7 +740,8 @@ def run_table1(out_dir, stop_time: float | None = None, jobs: int = 2, cases=CAS
     stop_time : float or None
         Shorten every run (s).
     jobs : int
-        Runs in parallel (processes), >= 1.
+        Runs in parallel, >= 1: above 1, on a Dask LocalCluster of that many worker processes (the sweep
+        engine, rcm_cosim.app.sweep); 1, one after the other in this process.
     cases : sequence of Case
     extras : bool or iterable of str
         The extra groups (:data:`EXTRAS`): True all, False none, or their names.
@@ -767,6 +759,8 @@ def run_table1(out_dir, stop_time: float | None = None, jobs: int = 2, cases=CAS
         Some of :data:`PLANTS`.
     keep_signals : bool
         Keep every run's signals.csv.
+    scheduler : str or None
+        A running Dask scheduler's address: the runs go to its cluster (`jobs` is then its own).
 
     Returns
     -------
@@ -783,7 +777,7 @@ def run_table1(out_dir, stop_time: float | None = None, jobs: int = 2, cases=CAS
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     work = _work(out, stop_time, cases, plan)
-    done = _run_all(work, jobs, on_progress)
+    done = _run_all(work, jobs, on_progress, scheduler)
     runs = [Run(j.group, j.case, j.out_dir, name, kind, j.plant, j.seed, j.figures, rec["error"])
             for j, (rec, name, kind) in zip(work, done)]
     groups = _rows_by_group(work, done)

@@ -158,7 +158,7 @@ def _run_fmu(args: argparse.Namespace) -> int:
 
 def _check_table1_args(args) -> None:
     """The table1 options argparse cannot check, as one-line usage errors."""
-    if args.jobs < 1:
+    if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
     for opt, value in (("--seeds", args.seeds), ("--extra-seeds", args.extra_seeds)):
         if value is not None and value < 1:
@@ -169,6 +169,8 @@ def _check_table1_args(args) -> None:
                          f"got {args.mass_scale:g}")
     if args.no_extras and args.extras is not None:
         raise UsageError("--no-extras and --extras: give one of them")
+    if args.scheduler is not None and args.jobs is not None:
+        raise UsageError("--jobs and --scheduler: give one of them (the scheduler's cluster has its own workers)")
 
 
 def _table1_line(rows) -> str:
@@ -190,9 +192,11 @@ def cmd_table1(args: argparse.Namespace) -> int:
     _check_table1_args(args)
     extras = False if args.no_extras else (True if args.extras is None else args.extras)
     with RunFolder(args.out), ProgressBar("table1", quiet=args.quiet, unit="run") as bar:
-        table, _ = table1.run(args.out, stop_time=args.stop_time, jobs=args.jobs, extras=extras,
+        table, _ = table1.run(args.out, stop_time=args.stop_time, jobs=2 if args.jobs is None else args.jobs,
+                              extras=extras,
                               on_progress=bar, seeds=args.seeds, extra_seeds=args.extra_seeds,
-                              mass_scale=args.mass_scale, plants=args.plants, keep_signals=args.keep_signals)
+                              mass_scale=args.mass_scale, plants=args.plants, keep_signals=args.keep_signals,
+                              scheduler=args.scheduler)
     cases: dict = {}
     for r in table.rows:
         cases.setdefault((r.experiment, r.trajectory, r.controller), []).append(r)
@@ -321,7 +325,11 @@ def _add_table1_parser(sub) -> None:
         "plants) and figures. A progress bar counts the finished runs."))
     p.add_argument("--out", default="out/table1", help="output folder (default: out/table1)")
     p.add_argument("--stop-time", type=float, default=None, help="shorten every run (s), for a quick look")
-    p.add_argument("--jobs", type=int, default=2, help="parallel runs, at least 1 (default 2)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="parallel runs, at least 1: worker processes of a local Dask cluster, as rcm-cosim sweep's "
+                        "--workers (1: one after the other, no cluster) (default 2)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on a running Dask scheduler's cluster (tcp://host:8786) instead, as rcm-cosim sweep does")
     p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="N",
                    help="runs of each case on the realistic plant, at least 1: seed i draws its sensor noise "
                         f"(plant.seed) and its model mismatch (plant.mismatch_seed) (default {DEFAULT_SEEDS})")

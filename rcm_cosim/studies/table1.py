@@ -22,7 +22,7 @@ TITLE = ("Table 1: MPC against the decoupled baseline, MPC with and without fuzz
 
 def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras=True, on_progress=None,
         seeds: int = table1.DEFAULT_SEEDS, extra_seeds: int | None = None, mass_scale: float | None = None,
-        plants=table1.PLANTS, keep_signals: bool = False, cases=table1.CASES):
+        plants=table1.PLANTS, keep_signals: bool = False, cases=table1.CASES, scheduler: str | None = None):
     """Run the cases into ``out_dir`` and write table1.json, table1.md and the figures.
 
     Parameters
@@ -31,7 +31,7 @@ def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras=True, on_
     stop_time : float or None
         Shorten every run (s).
     jobs : int
-        Runs in parallel (processes).
+        Runs in parallel (Dask worker processes; 1: in this process).
     extras : bool or iterable of str
         The extra runs (:data:`rcm_cosim.app.table1.EXTRAS`: the variants, the equal-gain runs, the
         pivot command): True all, False none, or their names. With any, also the controllers' margins
@@ -39,9 +39,10 @@ def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras=True, on_
     on_progress : callable or None
         ``on_progress(label, done, total)`` per finished run, then for the margins and the files
         (:data:`rcm_cosim.app.progress.ProgressFn`).
-    seeds, extra_seeds, mass_scale, plants, keep_signals, cases
+    seeds, extra_seeds, mass_scale, plants, keep_signals, cases, scheduler
         The realistic plant's seeds per main and per extra case, the mismatch size, the plants, whether
-        every run keeps signals.csv, the cases (default all eight) (:func:`rcm_cosim.app.table1.run_table1`).
+        every run keeps signals.csv, the cases (default all eight), a Dask scheduler's address
+        (:func:`rcm_cosim.app.table1.run_table1`).
 
     Returns
     -------
@@ -57,7 +58,7 @@ def run(out_dir, stop_time: float | None = None, jobs: int = 2, extras=True, on_
 
     table = table1.run_table1(out_dir, stop_time=stop_time, jobs=jobs, extras=extras, on_progress=tell,
                               seeds=seeds, extra_seeds=extra_seeds, mass_scale=mass_scale, plants=plants,
-                              keep_signals=keep_signals, cases=cases)
+                              keep_signals=keep_signals, cases=cases, scheduler=scheduler)
     tell("margins of the linearised loops", total - 2)
     m = margins() if extras else None
     tell("table1.md, table1.json and figures", total - 1)
