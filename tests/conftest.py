@@ -33,3 +33,12 @@ def test_fmus():
     out = default_out_dir() / "test-fmus"
     return {(name, version): build_fmu(TEST_FMU_DIR / name, out / f"fmi{version[0]}", version)
             for name in TEST_FMU_NAMES for version in ("2.0", "3.0")}
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    """A Dask LocalCluster of 2 single-threaded worker processes for a test module (the sweep tests)."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                  silence_logs=50) as cluster:
+        yield cluster

@@ -29,10 +29,8 @@ seed = 3
 
 
 @pytest.fixture(scope="module")
-def scheduler():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                  silence_logs=50) as cluster:
-        yield cluster.scheduler_address
+def scheduler(dask_cluster):
+    return dask_cluster.scheduler_address
 
 
 def test_a_sweep_on_a_running_scheduler_writes_its_tables_and_report(scheduler, tmp_path, capsys):

@@ -4,6 +4,8 @@
 filled in, unknown or malformed fields refused with the file and dotted field named); ``replace``
 applies ``--set``-style overrides; ``packaged()`` lists the files in ``packaged/``. ``schema`` is the one
 definition of every field (type, default, bounds, unit), which the controller FMU's parameters also use.
+``sweep`` reads sweep files (a base scenario, grid and random axes over its dotted fields) and expands
+them into runs; the packaged ones are in ``sweeps/``.
 """
 
 from rcm_cosim.scenario.loader import (ARM_FMUS, CONTROLLERS, DISTURBANCES, PROFILES, SCHEMA, ControllerConfig,
