@@ -95,3 +95,10 @@ def test_ctrl_c_stops_the_sweep_keeping_the_finished_runs(tmp_path):
     rows = (out / "runs.csv").read_text().splitlines()
     assert len(rows) >= 2 and all(",ok," in r for r in rows[1:])
     assert Path(out / "runs.parquet").is_file()
+
+
+def test_table1_takes_the_sweep_engines_options(tmp_path, capsys):
+    out = tmp_path / "t"
+    assert main(["table1", "--jobs", "3", "--scheduler", "tcp://127.0.0.1:1", "--out", str(out)]) == 2
+    assert "--jobs and --scheduler: give one of them" in capsys.readouterr().err
+    assert not out.exists()

@@ -257,7 +257,7 @@ def _add_sweep_parser(sub) -> None:
                    help="worker processes of the local cluster (default: one per core)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="a running Dask scheduler (tcp://host:8786) instead of a local cluster; its workers must "
-                        "see --out and have rcm-cosim installed")
+                        "see --out and have this package installed")
     p.add_argument("--resume", action="store_true",
                    help="keep --out's finished runs (their run.json) and run only the others (same sweep file)")
     p.add_argument("--stop-time", type=float, default=None,
