@@ -90,11 +90,13 @@ def test_resume_runs_only_the_runs_not_finished(client, tmp_path):
     sweep = parse_sweep(FOUR, "four.toml")
     first = engine.run_sweep(sweep, tmp_path, client=client)
     (engine.run_folder(tmp_path, 2) / engine.RECORD).unlink()  # as if interrupted during run 2
+    (engine.run_folder(tmp_path, 2) / "run_error.json").write_text("{}")  # the interruption's record
     kept = {i: (engine.run_folder(tmp_path, i) / engine.RECORD).stat().st_mtime_ns for i in (0, 1, 3)}
     again = engine.run_sweep(sweep, tmp_path, client=client, resume=True)
     assert again.resumed == 3 and _metrics(again.rows) == _metrics(first.rows)
     assert {i: (engine.run_folder(tmp_path, i) / engine.RECORD).stat().st_mtime_ns for i in kept} == kept
     assert (engine.run_folder(tmp_path, 2) / engine.RECORD).exists()
+    assert not (engine.run_folder(tmp_path, 2) / "run_error.json").exists()  # the rerun's folder is clean
     # another sweep into the same folder is refused, as is a folder without a sweep
     with pytest.raises(engine.SweepRunError, match="holds another sweep"):
         engine.run_sweep(parse_sweep(FOUR.replace("seed = 7", "seed = 8"), "four.toml"), tmp_path, client=client,

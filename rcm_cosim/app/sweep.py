@@ -56,7 +56,7 @@ from rcm_cosim import __version__
 from rcm_cosim.app.closedloop import SafetyStop, simulate
 from rcm_cosim.app.metrics import Metrics, WallForce
 from rcm_cosim.app.interrupt import Interrupted
-from rcm_cosim.app.outdir import write_atomic, write_error_record
+from rcm_cosim.app.outdir import ERROR_RECORD, write_atomic, write_error_record
 from rcm_cosim.app.progress import ProgressFn
 from rcm_cosim.cosim.errors import CosimError
 from rcm_cosim.errors import RcmCosimError
@@ -156,7 +156,7 @@ def run_one(scenario: Scenario, index: int, folder, keep_signals: bool = False, 
         return None
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    for old in (RECORD, "summary.json", "signals.csv"):  # a rerun (resume, a lost worker) starts clean
+    for old in (RECORD, "summary.json", "signals.csv", ERROR_RECORD, "run_error.txt"):  # a rerun starts clean
         (folder / old).unlink(missing_ok=True)
     t0 = time.perf_counter()
     status, message, metrics = "ok", "", dict.fromkeys(METRICS)
