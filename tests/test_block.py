@@ -193,3 +193,106 @@ def test_gain_block():
         GainBlock("bad", 0.1, [1.0, 2.0], ["a", "b"], ["x"])
     with pytest.raises(CosimError, match="a scalar gain needs as many outputs as inputs"):
         GainBlock("bad", 0.1, 1.0, ["a", "b"], ["x"])
+
+
+# -- the array path (step_array / output_array / compute_array) -----------------------------------
+
+
+def _both_paths(make, times, inputs):
+    """Outputs of two fresh blocks from ``make()`` at ``times``: one through the mapping calls, one
+    through the array calls (a delayed block publishes with output/output_array first, as the master
+    does); each as a (steps, outputs) array."""
+    by_map, by_array = make(), make()
+    by_map.reset()
+    by_array.reset()
+    rows_map, rows_array = [], []
+    for k, (t, u) in enumerate(zip(times, inputs)):
+        mapping = dict(zip(by_map.input_names, u))
+        if by_map.delay:
+            first = mapping if k == 0 else None
+            out = by_map.output(t, first)
+            out_a = by_array.output_array(t, np.array(u) if k == 0 else None)
+            assert [out[n] for n in by_map.output_names] == out_a.tolist()
+        y = by_map.step(t, mapping)
+        rows_map.append([y[n] for n in by_map.output_names])
+        rows_array.append(by_array.step_array(t, np.array(u, dtype=float)).tolist())
+    return np.array(rows_map), np.array(rows_array)
+
+
+@pytest.mark.parametrize("delay", [False, True], ids=["undelayed", "delayed"])
+def test_array_path_equals_mapping_path_for_a_compute_only_block(delay):
+    times = [k * 0.25 for k in range(9)]
+    inputs = [[math.sin(3.0 * t) + 0.1 * k] for k, t in enumerate(times)]
+    a, b = _both_paths(lambda: Counter(0.5, delay=delay, initial={"u": -2.0}), times, inputs)
+    assert np.array_equal(a, b)
+    # five computations (hits 0, 0.5 .. 2), held between; delayed, the last one is applied at the next hit
+    assert a[:, 0].max() == (4.0 if delay else 5.0)
+    assert a[0, 2] == (-2.0 if delay else inputs[0][0])
+
+
+@pytest.mark.parametrize("delay", [False, True], ids=["undelayed", "delayed"])
+@pytest.mark.parametrize("kind", ["signal-seq", "signal-map", "signal-scalar", "gain", "function"])
+def test_array_path_equals_mapping_path_for_the_library_blocks(kind, delay):
+    make = {
+        "signal-seq": lambda: SignalBlock("s", 0.1, ["a", "b"], lambda t: np.array([t, math.exp(-t)]), delay=delay),
+        "signal-map": lambda: SignalBlock("s", 0.1, ["a", "b"], lambda t: {"b": 2 * t, "a": math.cos(t)},
+                                          delay=delay),
+        "signal-scalar": lambda: SignalBlock("s", 0.1, ["a"], lambda t: 1.0 / (1.0 + t), delay=delay),
+        "gain": lambda: GainBlock("g", 0.1, [[0.3, -1.7], [2.1, 0.9], [1e-3, 7.0]], ["u", "v"], ["x", "y", "z"],
+                                  offset=[0.1, 0.2, -0.3], delay=delay),
+        "function": lambda: FunctionBlock("f", 0.1, ["u", "v"], ["p", "q"],
+                                          lambda t, i: {"q": i["u"] * i["v"], "p": math.atan2(i["v"], i["u"]) + t},
+                                          delay=delay),
+    }[kind]
+    times = [k * 0.05 for k in range(21)]
+    inputs = [[math.sin(7.0 * t) + 0.3, math.cos(5.0 * t) / 3.0] for t in times]
+    ins = inputs if kind in ("gain", "function") else [[] for _ in times]
+    a, b = _both_paths(make, times, ins)
+    assert np.array_equal(a, b) and np.ptp(a) > 0.1
+
+
+def test_array_results_are_the_blocks_own_copies():
+    class Reuse(DiscreteBlock):  # a compiled-style block: reuses one output buffer
+        def __init__(self):
+            super().__init__("r", 1.0, ["u"], ["y"], delay=True)
+            self.buf = np.zeros(1)
+
+        def compute_array(self, t, u):
+            self.buf[0] = 2.0 * u[0]
+            return self.buf
+
+    b = Reuse()
+    u = np.array([1.0])
+    assert b.step_array(0.0, u).tolist() == [0.0]
+    u[0] = 5.0  # the caller reuses its input buffer too
+    assert b.step_array(1.0, u).tolist() == [2.0]
+    assert b.step_array(2.0, np.array([7.0])).tolist() == [10.0]  # not the buffer's 14.0
+
+
+@pytest.mark.parametrize("ret, msg", [
+    (np.zeros(3), r"compute_array returned shape \(3,\) at t = 0 s; expected \(2,\)"),
+    ("ab", r"compute_array returned str at t = 0 s, not an array of numbers"),
+], ids=["wrong-length", "not-numbers"])
+def test_bad_compute_array_result_names_block_and_time(ret, msg):
+    class Bad(DiscreteBlock):
+        def compute_array(self, t, u):
+            return ret
+
+    with pytest.raises(CosimError, match=msg) as ei:
+        Bad("bad", 1.0, (), ["x", "y"]).step_array(0.0, np.zeros(0))
+    assert ei.value.component == "bad" and ei.value.time == 0.0
+
+
+def test_default_compute_array_checks_the_mapping_as_compute_does():
+    b = FunctionBlock("ctl", 0.5, ["u"], ["x", "y"], lambda t, u: {"x": u["u"]})
+    with pytest.raises(CosimError, match=r"block 'ctl': compute at t = 0 s returned missing outputs y"):
+        b.step_array(0.0, np.array([1.0]))
+
+
+def test_mixing_mapping_and_array_calls_needs_a_reset():
+    b = Counter(1.0)
+    b.step(0.0, {"u": 1.0})
+    with pytest.raises(CosimError, match=r"block 'cnt': array call at t = 1 s after mapping calls"):
+        b.step_array(1.0, np.array([2.0]))
+    b.reset()
+    assert b.step_array(0.0, np.array([3.0])).tolist() == [1.0, 0.0, 3.0]

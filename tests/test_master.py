@@ -637,3 +637,59 @@ def test_a_huge_step_count_runs_with_a_warning_of_its_duration(caplog, monkeypat
         rec = Master(progress=True).run(s, 0.3, 0.001, out_dir=tmp_path)
     assert len(rec) == 301
     assert "300 steps of h = 0.001 s" in caplog.text and "at the first 100 steps' speed this run takes about" in caplog.text
+
+
+# -- the lean step: array path, one set call per FMU, profiling ------------------------------------
+
+
+class ArrayNegate(DiscreteBlock):
+    """Implements only compute_array (as a compiled block does), reusing its output buffer."""
+
+    def __init__(self, name, dt):
+        super().__init__(name, dt, {"x": "m"}, {"u": "m"})
+        self.buf = np.zeros(1)
+
+    def compute_array(self, t, u):
+        self.buf[0] = -u[0]
+        return self.buf
+
+
+def test_master_runs_blocks_through_compute_array(toy):
+    runs = []
+    for blk in (FunctionBlock("ctl", 1e-3, {"x": "m"}, {"u": "m"}, lambda t, v: {"u": -v["x"]}),
+                ArrayNegate("ctl", 1e-3)):
+        s = System()
+        s.add_fmu("a", toy, start={"x0": 1.0})
+        s.add_block(blk)
+        s.connect("a.x", "ctl.x")
+        s.connect("ctl.u", "a.u")
+        runs.append(Master(progress=False).run(s, 0.05, 1e-3))
+    assert np.array_equal(runs[0].data, runs[1].data)
+    assert np.allclose(runs[1]["a.x"], (1 - 1e-3) ** np.arange(51), rtol=1e-13)
+
+
+def test_fmu_inputs_not_read_back_are_set_once_per_step(toy):
+    s = System()
+    s.add_fmu("a", toy, start={"x0": 1.0})
+    s.add_fmu("b", toy)
+    s.add_block(SignalBlock("sig", 1e-3, {"w": "m"}, lambda t: t))
+    s.connect("a.x", "b.u")  # no feedthrough: nothing of b is read after b.u is set
+    s.connect("sig.w", "b.w")
+    lay = master_mod.layout(s.validate(), 1e-3)
+    assert all(isinstance(x, master_mod.Get) for x in lay.exchange)
+    assert [(x.fmu, set(x.names)) for x in lay.late] == [(1, {"u", "w"})]
+
+
+def test_profile_times_every_part_only_when_asked(toy):
+    s = System()
+    s.add_fmu("a", toy, start={"x0": 1.0})
+    s.add_block(FunctionBlock("ctl", 1e-3, {"x": "m"}, {"u": "m"}, lambda t, v: {"u": -v["x"]}))
+    s.connect("a.x", "ctl.x")
+    s.connect("ctl.u", "a.u")
+    plain = Master(progress=False).run(s, 0.2, 1e-3)
+    timed = Master(progress=False, profile=True).run(s, 0.2, 1e-3)
+    assert "profile" not in plain.meta and np.array_equal(plain.data, timed.data)
+    parts = timed.meta["profile"]
+    assert set(parts) == {"a get/set", "a doStep", "block ctl", "recording", "master"}
+    assert all(v > 0 for v in parts.values())
+    assert math.isclose(sum(parts.values()), timed.meta["loop_time_s"], rel_tol=1e-9)

@@ -11,6 +11,14 @@ With ``delay=True`` the output computed at sample ``n`` is applied from sample
 Subclasses implement :meth:`DiscreteBlock.compute` and, if they hold state,
 extend :meth:`DiscreteBlock.reset` (calling ``super().reset()``).
 
+Two ways into the same logic: mappings by port name (:meth:`DiscreteBlock.step`,
+:meth:`DiscreteBlock.output`, :meth:`DiscreteBlock.compute`), for people, and float64
+arrays in port order (:meth:`DiscreteBlock.step_array`, :meth:`DiscreteBlock.output_array`,
+:meth:`DiscreteBlock.compute_array`), which the master uses so that a step builds no
+dictionaries. The default :meth:`DiscreteBlock.compute_array` calls ``compute`` on the
+mapping of the array, so a block that implements only ``compute`` behaves the same on
+both; a compiled block overrides ``compute_array`` (and gives ``compute`` through it).
+
 Port names follow the FMUs' Modelica convention for arrays: ``q[1]`` ... ``q[7]``;
 :func:`vector`, :func:`pack` and :func:`unpack` convert between those names and
 numpy arrays.
@@ -163,10 +171,11 @@ class DiscreteBlock:
         self._origin: float | None = None
         self._n = 0  # index of the next sample hit
         self._last_t = -math.inf
-        self._held: Mapping[str, float] | None = None
-        self._pending: Mapping[str, float] | None = None
+        self._held: Any = None
+        self._pending: Any = None
         self._emitted_n = -1
-        self._emitted: Mapping[str, float] | None = None
+        self._emitted: Any = None
+        self._mode: str | None = None  # "mapping" or "array": the calls used since the reset
 
     def _hit(self, t: float, advance: bool) -> int | None:
         """Sample index if ``t`` is a sample hit, None between hits."""
@@ -188,20 +197,7 @@ class DiscreteBlock:
         At a sample hit the block samples ``inputs`` and computes; between hits it
         returns the held outputs (zero-order hold) without looking at ``inputs``.
         """
-        n = self._hit(t, True)
-        if n is None:
-            return self._held
-        if self.delay:
-            out = self._emit(n, t, inputs)
-            y = self.compute(t, inputs)
-            self._check(y, t)
-            self._pending = y
-        else:
-            out = self.compute(t, inputs)
-            self._check(out, t)
-        self._held = out
-        self._n = n + 1
-        return out
+        return self._advance(t, inputs, _MAPPING)
 
     def output(self, t: float, inputs: Mapping[str, float] | None = None) -> Mapping[str, float]:
         """Outputs of a delayed block at ``t`` [s], before its inputs at ``t`` are sampled.
@@ -211,23 +207,74 @@ class DiscreteBlock:
         :meth:`step` at the same ``t`` returns the same outputs. ``inputs`` is only
         used at the first hit, by :meth:`initial_outputs`.
         """
+        return self._published(t, inputs, _MAPPING)
+
+    def step_array(self, t: float, u: np.ndarray) -> np.ndarray:
+        """:meth:`step` on arrays: ``u`` the inputs in :attr:`input_names` order, the outputs returned in
+        :attr:`output_names` order (float64; the block's own copy, valid until its next hit).
+
+        Same hits, hold, delay and :meth:`initial_outputs` as :meth:`step`; the block computes with
+        :meth:`compute_array`. The master uses this path. One run uses either the mapping calls or the
+        array calls: mixing them without a :meth:`reset` in between is an error.
+        """
+        return self._advance(t, u, _ARRAY)
+
+    def output_array(self, t: float, u: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`output` on arrays (see :meth:`step_array`); ``u`` is only used at the first hit."""
+        return self._published(t, u, _ARRAY)
+
+    def _advance(self, t: float, inputs: Any, path: "_Path") -> Any:
+        self._use(path, t)
+        n = self._hit(t, True)
+        if n is None:
+            return self._held
+        if self.delay:
+            out = self._emit(n, t, inputs, path)
+            self._pending = path.compute(self, t, inputs)
+        else:
+            out = path.compute(self, t, inputs)
+        self._held = out
+        self._n = n + 1
+        return out
+
+    def _published(self, t: float, inputs: Any, path: "_Path") -> Any:
         if not self.delay:
             raise CosimError(f"block '{self.name}' has no delay: its outputs at a hit need its inputs",
                              component=self.name, time=t, call="output")
+        self._use(path, t)
         n = self._hit(t, False)
         if n is None:
             return self._held
-        return self._emit(n, t, inputs)
+        return self._emit(n, t, inputs, path)
 
-    def _emit(self, n: int, t: float, inputs: Mapping[str, float] | None) -> Mapping[str, float]:
+    def _emit(self, n: int, t: float, inputs: Any, path: "_Path") -> Any:
         if self._emitted_n == n:
             return self._emitted
         out = self._pending
         if out is None:
-            out = self.initial_outputs(t, inputs)
-            self._check(out, t, "initial_outputs")
+            out = path.initial(self, t, inputs)
         self._emitted_n, self._emitted = n, out
         return out
+
+    def _use(self, path: "_Path", t: float) -> None:
+        """Refuse mixing mapping and array calls in one run: the held values are of one kind."""
+        if self._mode is path.mode:
+            return
+        if self._mode is not None:
+            raise CosimError(f"block '{self.name}': {path.mode} call at t = {t:.9g} s after {self._mode} "
+                             "calls since the last reset; use one kind per run (reset() in between)",
+                             component=self.name, time=t, call=path.mode)
+        self._mode = path.mode
+
+    def compute_array(self, t: float, u: np.ndarray) -> np.ndarray:
+        """Outputs (``output_names`` order) from the inputs ``u`` (``input_names`` order) at the hit ``t`` [s].
+
+        Default: :meth:`compute` on the mapping of ``u`` (Python floats), its result checked as on the
+        mapping path, returned as a new float64 array. A block may override this to compute without
+        mappings; it may return a buffer it owns and reuses (the caller copies what it keeps) and must
+        not keep ``u`` (the master reuses it).
+        """
+        return _ordered(self, self.compute(t, _mapping_of(self, u)), t, "compute")
 
     def compute(self, t: float, inputs: Mapping[str, float]) -> Mapping[str, float]:
         """Outputs from the inputs sampled at the hit ``t`` [s]: implement in subclasses."""
@@ -263,6 +310,61 @@ class DiscreteBlock:
                          component=self.name, time=t, call=what, variables=tuple(missing + extra))
 
 
+def _as_outputs(blk: DiscreteBlock, y: Any, t: float, what: str) -> np.ndarray:
+    """A block's array result as its own float64 copy of ``len(output_names)`` values, else a CosimError."""
+    try:
+        out = np.array(y, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise CosimError(f"block '{blk.name}': {what} returned {type(y).__name__} at t = {t:.9g} s, not an "
+                         f"array of numbers ({exc})", component=blk.name, time=t, call=what) from exc
+    if out.shape != (len(blk.output_names),):
+        raise CosimError(f"block '{blk.name}': {what} returned shape {out.shape} at t = {t:.9g} s; expected "
+                         f"({len(blk.output_names)},), the outputs in output_names order", component=blk.name,
+                         time=t, call=what)
+    return out
+
+
+def _mapping_of(blk: DiscreteBlock, u: np.ndarray | None) -> dict[str, float] | None:
+    return None if u is None else dict(zip(blk.input_names, u.tolist()))
+
+
+@dataclass(frozen=True)
+class _Path:
+    """How one kind of call (mappings or arrays) computes and starts: the rest of the logic is shared."""
+
+    mode: str
+    compute: Callable[[DiscreteBlock, float, Any], Any]
+    initial: Callable[[DiscreteBlock, float, Any], Any]
+
+
+def _compute_mapping(blk: DiscreteBlock, t: float, inputs: Mapping[str, float]) -> Mapping[str, float]:
+    y = blk.compute(t, inputs)
+    blk._check(y, t)
+    return y
+
+
+def _initial_mapping(blk: DiscreteBlock, t: float, inputs: Mapping[str, float] | None) -> Mapping[str, float]:
+    y = blk.initial_outputs(t, inputs)
+    blk._check(y, t, "initial_outputs")
+    return y
+
+
+def _initial_array(blk: DiscreteBlock, t: float, u: np.ndarray | None) -> np.ndarray:
+    # initial_outputs stays a mapping (users write it so): converted once, at the first hit
+    return _ordered(blk, blk.initial_outputs(t, _mapping_of(blk, u)), t, "initial_outputs")
+
+
+def _ordered(blk: DiscreteBlock, y: Any, t: float, what: str) -> np.ndarray:
+    """A mapping result checked as on the mapping path, as a new float64 array in output order."""
+    blk._check(y, t, what)
+    return np.array([y[n] for n in blk.output_names], dtype=np.float64)
+
+
+_MAPPING = _Path("mapping", _compute_mapping, _initial_mapping)
+_ARRAY = _Path("array", lambda blk, t, u: _as_outputs(blk, blk.compute_array(t, u), t, "compute_array"),
+               _initial_array)
+
+
 class SignalBlock(DiscreteBlock):
     """A source: outputs ``fn(t)`` sampled every ``dt``.
 
@@ -283,17 +385,27 @@ class SignalBlock(DiscreteBlock):
         v = self.fn(t)
         if isinstance(v, Mapping):
             return v
+        return dict(zip(self.output_names, self._values(v, t).tolist()))
+
+    def compute_array(self, t: float, u: np.ndarray) -> np.ndarray:
+        v = self.fn(t)
+        if isinstance(v, Mapping):
+            return _ordered(self, v, t, "compute")
+        return self._values(v, t)
+
+    def _values(self, v: Any, t: float) -> np.ndarray:
+        """``fn``'s number or sequence as a float64 array in output order."""
         if np.ndim(v) == 0:
             if len(self.output_names) != 1:
                 raise CosimError(f"block '{self.name}': fn returned a scalar at t = {t:.9g} s but the "
                                  f"block has {len(self.output_names)} outputs", component=self.name,
                                  time=t)
-            return {self.output_names[0]: float(v)}
+            return np.array([float(v)])
         v = np.asarray(v, dtype=float).ravel()
         if v.size != len(self.output_names):
             raise CosimError(f"block '{self.name}': fn returned {v.size} values at t = {t:.9g} s for "
                              f"{len(self.output_names)} outputs", component=self.name, time=t)
-        return dict(zip(self.output_names, v.tolist()))
+        return v
 
 
 class GainBlock(DiscreteBlock):
@@ -328,7 +440,10 @@ class GainBlock(DiscreteBlock):
 
     def compute(self, t: float, inputs: Mapping[str, float]) -> Mapping[str, float]:
         u = np.array([inputs[n] for n in self.input_names])
-        return dict(zip(self.output_names, (self.gain @ u + self.offset).tolist()))
+        return dict(zip(self.output_names, self.compute_array(t, u).tolist()))
+
+    def compute_array(self, t: float, u: np.ndarray) -> np.ndarray:
+        return self.gain @ u + self.offset
 
 
 class FunctionBlock(DiscreteBlock):

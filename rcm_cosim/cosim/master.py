@@ -195,7 +195,9 @@ class Layout:
     exchange : tuple of Get and Set
         Step 1 of a communication point, in order.
     late : tuple of Set
-        Step 4: FMU inputs driven by blocks, one per FMU.
+        Step 4, one set per FMU: its inputs driven by blocks, and those driven by FMU outputs that no
+        later read of the exchange depends on (deferred from step 1: the values are the same, and
+        the FMU gets one set call per step).
     blocks : tuple of BlockSlot
         In evaluation order.
     unchecked : frozenset of str
@@ -214,6 +216,11 @@ def _typed(plan: Plan, fmu: str, names) -> tuple[str, ...]:
     """``names`` in the wrappers' reader/writer layout (Real, Integer, Boolean)."""
     info = plan.infos[fmu]
     return tuple(v.name for v in order_by_type([info.variables[x] for x in names]))
+
+
+def _read_after(exchange, i: int) -> bool:
+    """Whether an output of the FMU set by ``exchange[i]`` is read later in the exchange (feedthrough)."""
+    return any(x.kind == "get" and x.fmu == exchange[i].fmu for x in exchange[i + 1:])
 
 
 def layout(plan: Plan, h: float) -> Layout:
@@ -235,11 +242,11 @@ def layout(plan: Plan, h: float) -> Layout:
     col = {c: i for i, c in enumerate(columns)}
     drivers = {f: dict(plan.writes[f]) for f in index}
     exchange, early = [], set()
-    for x in plan.exchange:
+    for i, x in enumerate(plan.exchange):
         names = _typed(plan, x.fmu, x.variables)
         if x.kind == "get":
             exchange.append(Get(index[x.fmu], names, *slices[id(x)]))
-        else:
+        elif _read_after(plan.exchange, i):  # else deferred to step 4: one set call per FMU there
             exchange.append(Set(index[x.fmu], names, tuple(col[drivers[x.fmu][v]] for v in names)))
             early.update(f"{x.fmu}.{v}" for v in names)
     late = []
@@ -276,10 +283,16 @@ class Master:
         Who formats ``signals.csv`` (see :mod:`rcm_cosim.cosim.recording`).
     debug_logging : bool
         ``loggingOn`` for the FMUs.
+    profile : bool
+        Time every part of each step (each FMU's get/set calls and ``doStep``, each block, the
+        recording) into the recording's ``meta["profile"]`` [s]; ``master`` there is the loop's rest.
+        The timers are only put in place when asked (off, they cost nothing); on, they add about
+        0.1 us per timed call, counted in ``master``.
     """
 
     def __init__(self, *, progress: Any = "auto", progress_after: float = 3.0, chunk_rows: int | None = None,
-                 writer: str = "auto", debug_logging: bool = False):
+                 writer: str = "auto", debug_logging: bool = False, profile: bool = False):
+        self.profile = bool(profile)
         self.progress = progress
         self.progress_after = float(progress_after)
         self.chunk_rows = chunk_rows
@@ -403,10 +416,13 @@ class _Run:
             f.initialize(spec.start, t0=t0, stop_time=stop_time)
         self.exchange = [self._get(x) if isinstance(x, Get) else self._set(x) for x in self.lay.exchange]
         self.late = [self._set(x) for x in self.lay.late]
-        self.blocks = [(s, np.array(s.sources, dtype=np.intp)) for s in self.lay.blocks]
-        for s, _ in self.blocks:
+        for s in self.lay.blocks:
             s.block.reset()
-        self.delayed = [(s, src) for s, src in self.blocks if s.block.delay]
+        self.publish = [(s.m, self._block(s, "output")) for s in self.lay.blocks if s.block.delay]
+        self.run_blocks = [(s.m, self._block(s, "step")) for s in self.lay.blocks]
+        self.steps = [f.do_step for f in self.fmus]
+        self.append = self.rec.append
+        self.profile = _Profile(self) if self.master.profile else None
 
     def _get(self, x: Get) -> Callable[[float], None]:
         values = self.values
@@ -438,10 +454,40 @@ class _Run:
 
         return set_
 
+    def _block(self, s: BlockSlot, call: str) -> Callable[[int, float, Any], Any]:
+        """``op(k, t, pending)``: the block's ``step_array`` (or ``output_array``) at ``t_k`` on its
+        inputs gathered into a buffer, its outputs copied into the signal vector; returns ``pending``
+        with its non-finite outputs left to the FMUs' input checks."""
+        blk, unchecked = s.block, self.lay.unchecked
+        fn = blk.step_array if call == "step" else blk.output_array
+        src, take = np.array(s.sources, dtype=np.intp), self.values.take
+        u, out, isfinite = np.empty(len(s.sources)), self.values[s.a:s.b], math.isfinite
+        always = call == "step"  # output_array needs the inputs only at the first hit (k = 0)
+
+        def op(k: int, t: float, pending):
+            if always or k == 0:
+                take(src, out=u)
+                ins = u
+            else:
+                ins = None
+            try:
+                out[:] = fn(t, ins)
+            except (CosimError, Terminated):
+                raise
+            except Exception as exc:
+                raise CosimError(f"block '{blk.name}' ({type(blk).__name__}) failed at t = {t:.9g} s: "
+                                 f"{type(exc).__name__}: {exc}", component=blk.name, call=call,
+                                 time=t) from exc
+            if not isfinite(sum(out.tolist())):  # (no numpy reduction: it would warn on inf - inf)
+                pending = _check_block_outputs(blk, out, unchecked, t, pending)
+            return pending
+
+        return op
+
     def loop(self, n: int, t0: float, h: float, mode: Any) -> None:
         """Steps 1-5 of the module docstring at every communication point (see there)."""
-        values, append = self.values, self.rec.append
-        exchange, late, steps = self.exchange, self.late, [f.do_step for f in self.fmus]
+        values, append = self.values, self.append
+        exchange, late, steps = self.exchange, self.late, self.steps
         next_check = min(n, 100) if mode else n + 1
         self.t_start = _time.perf_counter()
         k, last = 0, n
@@ -477,15 +523,13 @@ class _Run:
     def _blocks(self, k: int, t: float):
         """Step 2: delayed blocks publish, then every block hit at ``t_k`` runs; returns the non-finite
         block outputs left to the FMUs' input checks."""
-        values, unchecked, pending = self.values, self.lay.unchecked, None
-        for s, src in self.delayed:
-            if not k % s.m:  # publish what delayed blocks apply from t_k on
-                ins = dict(zip(s.inputs, values[src].tolist())) if k == 0 else None
-                pending = _run_block(s, "output", t, ins, values, unchecked, pending)
-        for s, src in self.blocks:
-            if not k % s.m:
-                pending = _run_block(s, "step", t, dict(zip(s.inputs, values[src].tolist())), values,
-                                     unchecked, pending)
+        pending = None
+        for m, op in self.publish:
+            if not k % m:  # publish what delayed blocks apply from t_k on
+                pending = op(k, t, pending)
+        for m, op in self.run_blocks:
+            if not k % m:
+                pending = op(k, t, pending)
         return pending
 
     @staticmethod
@@ -543,9 +587,45 @@ class _Run:
         self.rec.meta["wall_time_s"] = t_end - self.wall0  # instantiation, initialisation and the loop
         self.rec.meta["loop_time_s"] = loop
         self.rec.meta["loop_per_step_us"] = 1e6 * loop / max(len(self.rec), 1)
+        if self.profile is not None:
+            self.rec.meta["profile"] = self.profile.parts(loop)
         if first_error is not None:
             raise first_error
         return self.rec
+
+
+class _Profile:
+    """Timers around the parts of a run's step (``Master(profile=True)``): wraps the run's operations
+    in place, so a run without profiling has none."""
+
+    def __init__(self, run: _Run):
+        self.seconds: dict[str, float] = {}
+        lay, names = run.lay, [f.name for f in run.fmus]
+        run.exchange = [self.wrap(f"{names[x.fmu]} get/set", op) for x, op in zip(lay.exchange, run.exchange)]
+        run.late = [self.wrap(f"{names[x.fmu]} get/set", op) for x, op in zip(lay.late, run.late)]
+        run.steps = [self.wrap(f"{n} doStep", op) for n, op in zip(names, run.steps)]
+        delayed = [s for s in lay.blocks if s.block.delay]
+        run.publish = [(m, self.wrap(f"block {s.block.name}", op)) for s, (m, op) in zip(delayed, run.publish)]
+        run.run_blocks = [(m, self.wrap(f"block {s.block.name}", op))
+                          for s, (m, op) in zip(lay.blocks, run.run_blocks)]
+        run.append = self.wrap("recording", run.append)
+
+    def wrap(self, part: str, fn: Callable) -> Callable:
+        seconds, clock = self.seconds, _time.perf_counter
+        seconds.setdefault(part, 0.0)
+
+        def timed(*args):
+            t0 = clock()
+            try:
+                return fn(*args)
+            finally:
+                seconds[part] += clock() - t0
+
+        return timed
+
+    def parts(self, loop: float) -> dict[str, float]:
+        """Seconds per part, and ``master``: the loop's time [s] not in any part."""
+        return self.seconds | {"master": loop - sum(self.seconds.values())}
 
 
 # -- failures ---------------------------------------------------------------------------------------
@@ -593,26 +673,6 @@ def _fail(exc: BaseException, rec: Recording, out: Path | None, k: int, t: float
                      time=err.time if err.time is not None else t, log=err.log, status=err.status)
     new.partial_dir = folder
     return new
-
-
-def _run_block(s: BlockSlot, call: str, t: float, ins, values: np.ndarray, unchecked, pending):
-    """``step`` or ``output`` of the block of slot ``s`` at ``t``, its outputs written into
-    ``values[s.a:s.b]``; any failure of the block becomes a CosimError naming it, the call and the time
-    (a block asking to end the run raises Terminated, which passes)."""
-    blk = s.block
-    try:
-        y = getattr(blk, call)(t, ins)
-        yv = [y[nm] for nm in blk.output_names]
-        values[s.a:s.b] = yv
-    except (CosimError, Terminated):
-        raise
-    except Exception as exc:
-        raise CosimError(f"block '{blk.name}' ({type(blk).__name__}) failed at t = {t:.9g} s: "
-                         f"{type(exc).__name__}: {exc}", component=blk.name, call=call,
-                         time=t) from exc
-    if not math.isfinite(sum(yv)):
-        pending = _check_block_outputs(blk, values[s.a:s.b], unchecked, t, pending)
-    return pending
 
 
 def _check_block_outputs(blk, vals: np.ndarray, unchecked, t: float, pending):
