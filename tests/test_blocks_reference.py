@@ -20,3 +20,15 @@ def test_static_reference_block():
     assert blk.input_names == ()
     out = blk.step(3.0, {})
     np.testing.assert_allclose([out[f"p_des[{i}]"] for i in (1, 2, 3)], path(traj, 3.0)[0])
+
+
+def test_reference_array_path_equals_the_mapping_path():
+    traj = Trajectory(kind="zigzag")
+    for moving in (False, True):
+        by_map = ReferenceBlock("ref", 0.001, Reference(traj, (0.5, 0.0, 0.2)), moving=moving)
+        by_array = ReferenceBlock("ref", 0.001, Reference(traj, (0.5, 0.0, 0.2)), moving=moving)
+        for k in range(0, 12000, 7):
+            t = k * 1e-3
+            u = np.array([1e-3 * np.sin(t), 0.0, 2e-3 * np.cos(t), 0.0, 1e-3 * t, -1e-4][:6 if moving else 0])
+            y = by_map.compute(t, dict(zip(by_map.input_names, u.tolist())))
+            assert [y[n] for n in by_map.output_names] == by_array.compute_array(t, u).tolist()

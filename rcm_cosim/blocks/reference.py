@@ -54,3 +54,10 @@ class ReferenceBlock(DiscreteBlock):
             d_tissue = d_trocar = None
         p, _ = self.reference.tip(t, d_tissue)
         return {**pack("p_des", p), **pack("p_rcm", self.reference.rcm(d_trocar))}
+
+    def compute_array(self, t, u):
+        """:meth:`compute` without mappings (the master's path): the same numpy operations on ``u``
+        (``d_tissue[1..3]``, ``d_trocar[1..3]`` when moving), the outputs ``p_des``, ``p_rcm`` in order."""
+        d_tissue, d_trocar = (u[:3], u[3:]) if self.moving else (None, None)  # results are new arrays
+        p, _ = self.reference.tip(t, d_tissue)
+        return np.concatenate((p, self.reference.rcm(d_trocar)))

@@ -237,9 +237,9 @@ def order_by_type(variables: Sequence[Variable]) -> list[Variable]:
     discrete (stable).
 
     This is the layout of :class:`~rcm_cosim.cosim.fmi.values.Reader` and
-    :class:`~rcm_cosim.cosim.fmi.values.Writer`: one contiguous group per FMI call (continuous and
-    discrete variables of one type in separate calls, since a Model Exchange FMU takes the discrete
-    ones in event mode only).
+    :class:`~rcm_cosim.cosim.fmi.values.Writer`: one contiguous group per FMI call (a Writer sets
+    continuous and discrete variables of one type in separate calls, since a Model Exchange FMU takes
+    the discrete ones in event mode only; a Reader reads both in one call).
     """
     return sorted(variables, key=lambda v: (KIND_ORDER[v.type], _FMI_TYPE_ORDER.get(v.fmi_type, 99), v.discrete))
 

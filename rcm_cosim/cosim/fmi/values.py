@@ -50,7 +50,7 @@ class _Group:
         n = len(vs)
         self.get, self.set, self.low, self.high = vc.get, vc.set, vc.low, vc.high
         self.kind, self.fmi_type = vs[0].type, vs[0].fmi_type
-        self.discrete = vs[0].discrete
+        self.discrete = all(v.discrete for v in vs)
         self.slice = slice(start, start + n)
         self.names = tuple(v.name for v in vs)
         self.explain = None  # a Writer's explanation of a failing set call
@@ -63,8 +63,10 @@ class _Group:
         self.args = (vr, n, buf, n) if vc.n_values else (vr, n, buf)
 
 
-def _layout(fmu: Instance, names: Sequence[str], values: np.ndarray | None, verb: str):
-    """Variables of ``names`` in Reader/Writer order, the values array and the call groups."""
+def _layout(fmu: Instance, names: Sequence[str], values: np.ndarray | None, verb: str, split_discrete: bool):
+    """Variables of ``names`` in Reader/Writer order, the values array and the call groups: one per FMI
+    type and discreteness for a Writer (a Model Exchange FMU takes discrete inputs in event mode only),
+    one per FMI type for a Reader (reading needs no mode: continuous and discrete in one call)."""
     vs = order_by_type([fmu._var(n) for n in names])
     for v in vs:
         if v.type == "String":
@@ -76,7 +78,7 @@ def _layout(fmu: Instance, names: Sequence[str], values: np.ndarray | None, verb
     if values.shape != (n,) or values.dtype != np.float64 or not values.flags.c_contiguous:
         raise ValueError(f"reader/writer values must be a contiguous float64 array of length {n}")
     groups, start = [], 0
-    for _, grp in itertools.groupby(vs, key=lambda v: (v.fmi_type, v.discrete)):
+    for _, grp in itertools.groupby(vs, key=lambda v: (v.fmi_type, split_discrete and v.discrete)):
         grp = list(grp)
         groups.append(_Group(fmu, grp, start, values))
         start += len(grp)
@@ -102,7 +104,7 @@ class Reader:
 
     def __init__(self, fmu: Instance, names: Sequence[str], out: np.ndarray | None = None):
         self.fmu = fmu
-        self.variables, self.values, self.groups = _layout(fmu, names, out, "read into")
+        self.variables, self.values, self.groups = _layout(fmu, names, out, "read into", False)
         self.names = tuple(v.name for v in self.variables)
 
     def read(self, t: float | None) -> np.ndarray:
@@ -143,7 +145,7 @@ class Writer:
 
     def __init__(self, fmu: Instance, names: Sequence[str], values: np.ndarray | None = None):
         self.fmu = fmu
-        self.variables, self.values, self.groups = _layout(fmu, names, values, "written from")
+        self.variables, self.values, self.groups = _layout(fmu, names, values, "written from", True)
         self.names = tuple(v.name for v in self.variables)
         self.continuous = tuple(g for g in self.groups if not g.discrete)
         self.discrete = tuple(g for g in self.groups if g.discrete)
