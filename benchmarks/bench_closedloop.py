@@ -9,15 +9,17 @@ realistic plant ``plant.profile = lwr4plus``):
 2. the full loop at controller sample times of 1 ms and 10 ms, as ``rcm-cosim run`` runs it
    (``closedloop.simulate``, recording in memory; includes the start-configuration solve, a few ms),
    its real-time factor (simulated time / wall time) against the issue's targets (10 must, 40 aim)
-   and its ratio to 1 (the 10 ms run uses its own scenario, whose weights are tuned for 10 ms);
+   and its ratio to the bare stepping (the 10 ms run uses its own scenario, whose weights are tuned for
+   10 ms);
 3. the rest of the loop: the same system with the controller replaced by a block of the same ports
    whose outputs are constant (the start configuration held): what the master, the FMUs, the
    reference and the recording cost, the floor a faster controller can reach;
 4. the breakdown: one more run of the same system with the master's timers on
-   (``Master(profile=True)``): each FMU's get/set calls and doStep, each block (``ctrl`` the
-   controller, ``ref`` the reference), the recording, and ``master`` the rest of the loop. The timers
-   add about 0.1 us per timed call (counted in ``master``); that run's total is printed beside the
-   untimed one, so the timers' own cost is visible;
+   (``Master(profile=True)``): each FMU's get/set calls (with what the FMU computes in them: the
+   plants compute their outputs when read after an input changed) and doStep, each block (``ctrl``
+   the controller, ``ref`` the reference), the recording, and ``master`` the rest of the loop. The timers
+   cost a few tenths of a microsecond per timed call, about a dozen calls a step, counted in
+   ``master``: the timed run's total is printed beside the untimed loop, the difference is their cost;
 5. with ``--table1``: the wall time of ``rcm-cosim table1`` with the eight cases (``--no-extras
    --seeds 1`` by default: each case once on the ideal and once on the realistic plant; see
    ``--table1-args``), run as a subprocess, printed beside the rest.
@@ -26,7 +28,7 @@ Each figure is the best of ``--repeat`` runs (default 3), the bare stepping and 
 interleaved, so that the load of a shared machine disturbs the ratios as little as possible; they
 still vary by some 10 % between invocations. With ``--cpu`` every clock of the process (the
 master's too) reads the process's CPU time instead of the wall clock: steadier on a machine shared with
-other work (the real-time factor is then of CPU time; the timers cost more, about 0.5 us per timed call);
+other work (the real-time factor is then of CPU time; the timers cost more, about 1 us per timed call);
 table1's time is then its processes' CPU time.
 
 Usage::
@@ -159,10 +161,12 @@ def against_targets(rtf: float) -> str:
     return ", ".join(f"target {t:g}: " + ("met" if rtf >= t else f"{t / rtf:.1f}x short") for t in TARGETS)
 
 
-def print_breakdown(parts: dict[str, float], loop: float, n: int) -> None:
+def print_breakdown(parts: dict[str, float], timed: float, untimed: float, n: int) -> None:
+    """The parts of a timed run, biggest first, its total and the timers' cost (timed - untimed loop)."""
     for part, sec in sorted(parts.items(), key=lambda kv: -kv[1]):
-        print(f"    {part:<18s} {sec / n * 1e6:8.1f} us/step  {100 * sec / loop:5.1f} %")
-    print(f"    {'total (timed run)':<18s} {loop / n * 1e6:8.1f} us/step")
+        print(f"    {part:<18s} {sec / n * 1e6:8.1f} us/step  {100 * sec / timed:5.1f} %")
+    print(f"    {'total (timed run)':<18s} {timed / n * 1e6:8.1f} us/step, of which the timers' own cost about "
+          f"{(timed - untimed) / n * 1e6:.1f} us/step (timed total - untimed loop)")
 
 
 def table1_time(extra: str, cpu: bool) -> tuple[str, float, int]:
@@ -224,7 +228,7 @@ def main(argv=None) -> None:
               f"ratio to bare {wall / bare:5.2f}, real-time factor {rtf:5.2f} ({against_targets(rtf)}); "
               f"the loop alone {loop / n * 1e6:.1f} us/step")
         print("  where the time goes (the best timed run):")
-        print_breakdown(parts, timed, n)
+        print_breakdown(parts, timed, loop, n)
     if args.table1:
         cmd, wall, rc = table1_time(args.table1_args, args.cpu)
         print(f"{cmd}: {wall:.1f} s {'CPU' if args.cpu else 'wall'}" + ("" if rc == 0 else f" (FAILED, exit status {rc})"))

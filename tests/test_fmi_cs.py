@@ -65,6 +65,21 @@ def test_reader_writes_into_given_buffer(toy):
     assert buf.tolist() == [-1.0, 3.0, 3.0, 6.0, -1.0]
 
 
+def test_reader_reads_continuous_and_discrete_of_a_type_in_one_call():
+    from rcm_cosim.plants.build import ensure_fmus
+
+    names = ["p_tip[1]", "q_msr[1]", "tau[2]", "limit[3]", "qd[1]"]  # q_msr, tau, limit: discrete
+    with FMU(ensure_fmus()["LWR4plusElastic"], "lwr") as f:
+        f.initialize()
+        r = f.reader(names)
+        assert [v.discrete for v in r.variables] == [False, False, True, True, True]
+        assert [(g.fmi_type, g.names) for g in r.groups] == [
+            ("Real", ("p_tip[1]", "qd[1]", "q_msr[1]", "tau[2]")), ("Integer", ("limit[3]",))]
+        one = {n: f.get(n)[n] for n in names}  # each by itself
+        r.read(0.0)
+        assert dict(zip(r.names, r.values.tolist())) == one
+
+
 def test_order_by_type_is_stable(toy):
     info = describe(toy)
     vs = order_by_type([info.variables[n] for n in ("flag", "w", "n_in", "u", "steps")])
