@@ -19,7 +19,8 @@ realistic plant ``plant.profile = lwr4plus``):
    plants compute their outputs when read after an input changed) and doStep, each block (``ctrl``
    the controller, ``ref`` the reference), the recording, and ``master`` the rest of the loop. The timers
    cost a few tenths of a microsecond per timed call, about a dozen calls a step, counted in
-   ``master``: the timed run's total is printed beside the untimed loop, the difference is their cost;
+   ``master``: their cost per step is printed (the timed calls per step times the cost of one timed
+   empty call, measured beside);
 5. with ``--table1``: the wall time of ``rcm-cosim table1`` with the eight cases (``--no-extras
    --seeds 1`` by default: each case once on the ideal and once on the realistic plant; see
    ``--table1-args``), run as a subprocess, printed beside the rest.
@@ -148,12 +149,34 @@ def rest_of_loop(s, fmus) -> float:
     return Master(progress=False).run(system, s.stop_time, s.step).meta["loop_time_s"]
 
 
-def breakdown(s, fmus) -> tuple[float, dict[str, float]]:
-    """Loop time [s] of a run with the master's timers on (``Master(profile=True)``), and its seconds
-    per part."""
+def breakdown(s, fmus) -> tuple[float, dict[str, float], int]:
+    """Loop time [s] of a run with the master's timers on (``Master(profile=True)``), its seconds per
+    part, and the number of timed calls."""
     system, _ = closedloop.build_system(s, fmus)
     rec = Master(progress=False, profile=True).run(system, s.stop_time, s.step)
-    return rec.meta["loop_time_s"], rec.meta["profile"]
+    return rec.meta["loop_time_s"], rec.meta["profile"], sum(rec.meta["profile_calls"].values())
+
+
+def timer_cost(n: int = 200_000) -> float:
+    """Cost of the master's timer around one call [s]: a timed empty call less an untimed one (best of 5)."""
+    from rcm_cosim.cosim.master import _Profile  # the timers the master puts in place
+
+    timers = _Profile.__new__(_Profile)  # only its wrap, without a run to wrap
+    timers.seconds, timers.calls = {}, {}
+
+    def empty():
+        return None
+
+    best = []
+    for fn in (empty, timers.wrap("empty", empty)):
+        times = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            times.append(time.perf_counter() - t0)
+        best.append(min(times) / n)
+    return best[1] - best[0]
 
 
 def against_targets(rtf: float) -> str:
@@ -161,12 +184,13 @@ def against_targets(rtf: float) -> str:
     return ", ".join(f"target {t:g}: " + ("met" if rtf >= t else f"{t / rtf:.1f}x short") for t in TARGETS)
 
 
-def print_breakdown(parts: dict[str, float], timed: float, untimed: float, n: int) -> None:
-    """The parts of a timed run, biggest first, its total and the timers' cost (timed - untimed loop)."""
+def print_breakdown(parts: dict[str, float], timed: float, calls: int, n: int) -> None:
+    """The parts of a timed run, biggest first, its total and the timers' own cost (in ``master``)."""
     for part, sec in sorted(parts.items(), key=lambda kv: -kv[1]):
         print(f"    {part:<18s} {sec / n * 1e6:8.1f} us/step  {100 * sec / timed:5.1f} %")
-    print(f"    {'total (timed run)':<18s} {timed / n * 1e6:8.1f} us/step, of which the timers' own cost about "
-          f"{(timed - untimed) / n * 1e6:.1f} us/step (timed total - untimed loop)")
+    cost = calls / n * timer_cost()
+    print(f"    {'total (timed run)':<18s} {timed / n * 1e6:8.1f} us/step; the timers' own cost, in master: about "
+          f"{cost * 1e6:.1f} us/step ({calls / n:.1f} timed calls a step)")
 
 
 def table1_time(extra: str, cpu: bool) -> tuple[str, float, int]:
@@ -222,13 +246,13 @@ def main(argv=None) -> None:
           f"us/step, ratio to bare {rest / bare:5.2f}, real-time factor {args.stop_time / rest:5.1f}")
     for i, s in enumerate((base, slow)):
         wall, loop = min(r[2][i][0] for r in runs)
-        timed, parts = min((r[2][i][1] for r in runs), key=lambda x: x[0])
+        timed, parts, calls = min((r[2][i][1] for r in runs), key=lambda x: x[0])
         rtf = args.stop_time / wall
         print(f"full closed loop, controller dt = {s.controller.dt * 1e3:4g} ms: {wall / n * 1e6:8.1f} us/step, "
               f"ratio to bare {wall / bare:5.2f}, real-time factor {rtf:5.2f} ({against_targets(rtf)}); "
               f"the loop alone {loop / n * 1e6:.1f} us/step")
         print("  where the time goes (the best timed run):")
-        print_breakdown(parts, timed, loop, n)
+        print_breakdown(parts, timed, calls, n)
     if args.table1:
         cmd, wall, rc = table1_time(args.table1_args, args.cpu)
         print(f"{cmd}: {wall:.1f} s {'CPU' if args.cpu else 'wall'}" + ("" if rc == 0 else f" (FAILED, exit status {rc})"))

@@ -693,3 +693,6 @@ def test_profile_times_every_part_only_when_asked(toy):
     assert set(parts) == {"a get/set", "a doStep", "block ctl", "recording", "master"}
     assert all(v > 0 for v in parts.values())
     assert math.isclose(sum(parts.values()), timed.meta["loop_time_s"], rel_tol=1e-9)
+    # 201 points: a read, the block and a row at each; a set and a step at each but the last
+    assert timed.meta["profile_calls"] == {"a get/set": 201 + 200, "a doStep": 200, "block ctl": 201,
+                                           "recording": 201}

@@ -26,7 +26,9 @@ Order of updates at each communication point t_k
 3. Record one row: ``t_k``, every FMU output read in 1 and every block output.
 4. Set the FMU inputs driven by blocks (their outputs of step 2). An FMU output that depends
    directly on such an input was read in 1 with the block's previous output: blocks close their
-   loops through the FMUs' state, one communication step apart.
+   loops through the FMUs' state, one communication step apart. The inputs of step 1 that no later
+   read of step 1 depends on are set here too, in the same call (their values are those of step 1:
+   FMU outputs do not change in between), so that each FMU gets one set call per step.
 5. ``doStep(t_k, h)`` on every FMU, in the order they were added. An FMU input driven by an FMU
    output without direct feedthrough behaves as a Jacobi exchange: it gets the output at ``t_k``,
    whatever the stepping order.
@@ -285,9 +287,10 @@ class Master:
         ``loggingOn`` for the FMUs.
     profile : bool
         Time every part of each step (each FMU's get/set calls and ``doStep``, each block, the
-        recording) into the recording's ``meta["profile"]`` [s]; ``master`` there is the loop's rest.
-        The timers are only put in place when asked (off, they cost nothing); on, they add about
-        0.1 us per timed call, counted in ``master``.
+        recording) into the recording's ``meta["profile"]`` [s] (``master`` there is the loop's rest),
+        the number of timed calls of each into ``meta["profile_calls"]``.
+        The timers are only put in place when asked (off, they cost nothing); on, they add a few
+        tenths of a microsecond per timed call, counted in ``master``.
     """
 
     def __init__(self, *, progress: Any = "auto", progress_after: float = 3.0, chunk_rows: int | None = None,
@@ -589,6 +592,7 @@ class _Run:
         self.rec.meta["loop_per_step_us"] = 1e6 * loop / max(len(self.rec), 1)
         if self.profile is not None:
             self.rec.meta["profile"] = self.profile.parts(loop)
+            self.rec.meta["profile_calls"] = dict(self.profile.calls)
         if first_error is not None:
             raise first_error
         return self.rec
@@ -600,6 +604,7 @@ class _Profile:
 
     def __init__(self, run: _Run):
         self.seconds: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
         lay, names = run.lay, [f.name for f in run.fmus]
         run.exchange = [self.wrap(f"{names[x.fmu]} get/set", op) for x, op in zip(lay.exchange, run.exchange)]
         run.late = [self.wrap(f"{names[x.fmu]} get/set", op) for x, op in zip(lay.late, run.late)]
@@ -611,8 +616,10 @@ class _Profile:
         run.append = self.wrap("recording", run.append)
 
     def wrap(self, part: str, fn: Callable) -> Callable:
-        seconds, clock = self.seconds, _time.perf_counter
+        """``fn`` with its time added to ``seconds[part]`` and its calls counted in ``calls[part]``."""
+        seconds, calls, clock = self.seconds, self.calls, _time.perf_counter
         seconds.setdefault(part, 0.0)
+        calls.setdefault(part, 0)
 
         def timed(*args):
             t0 = clock()
@@ -620,6 +627,7 @@ class _Profile:
                 return fn(*args)
             finally:
                 seconds[part] += clock() - t0
+                calls[part] += 1
 
         return timed
 
