@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from rcm_cosim.blocks.reference import Reference, ReferenceBlock
 from rcm_cosim.cosim.block import pack
@@ -32,3 +33,15 @@ def test_reference_array_path_equals_the_mapping_path():
             u = np.array([1e-3 * np.sin(t), 0.0, 2e-3 * np.cos(t), 0.0, 1e-3 * t, -1e-4][:6 if moving else 0])
             y = by_map.compute(t, dict(zip(by_map.input_names, u.tolist())))
             assert [y[n] for n in by_map.output_names] == by_array.compute_array(t, u).tolist()
+
+
+@pytest.mark.parametrize("kind", ["sine", "zigzag", "hold"])
+def test_reference_block_follows_the_numpy_path(kind):
+    """The block evaluates the path in C (the controllers' own); numpy's trajectory.path is the oracle,
+    before, during and after the motion (m)."""
+    traj = Trajectory(kind=kind)
+    blk = ReferenceBlock("ref", 0.001, Reference(traj, (0.5, 0.0, 0.2)))
+    for t in np.linspace(-0.5, traj.end_time + 1.0, 997):
+        y = blk.compute_array(t, np.zeros(0))
+        assert np.abs(y[:3] - path(traj, t)[0]).max() < 1e-12, t
+        assert y[3:].tolist() == [0.5, 0.0, 0.2]

@@ -9,6 +9,7 @@ import numpy as np
 
 from rcm_cosim.cosim.block import DiscreteBlock, pack, vector
 from rcm_cosim.model.trajectory import Trajectory, path
+from rcm_cosim.native import controller as native
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,9 @@ class ReferenceBlock(DiscreteBlock):
     """Outputs the desired tip `p_des` and the RCM point `p_rcm` at every communication step.
 
     Its outputs are what the metrics compare the plant with; with `moving=True` it reads the OrganMotion
-    FMU's tissue and trocar displacements (inputs `d_tissue[i]`, `d_trocar[i]`).
+    FMU's tissue and trocar displacements (inputs `d_tissue[i]`, `d_trocar[i]`). The path is evaluated by
+    the compiled core (:class:`rcm_cosim.native.controller.ReferencePath`), the one the controllers follow:
+    at every communication step numpy's per-call overhead on 3-vectors cost more than the controller.
     """
 
     def __init__(self, name: str, dt: float, reference: Reference, moving: bool = False):
@@ -45,19 +48,23 @@ class ReferenceBlock(DiscreteBlock):
         super().__init__(name, dt, inputs, {**vector("p_des", 3, "m"), **vector("p_rcm", 3, "m")})
         self.reference = reference
         self.moving = moving
+        self._path = native.ReferencePath(reference)
+        self._rcm = reference.rcm()
+        self._y = np.zeros(6)
 
     def compute(self, t, inputs):
-        if self.moving:
-            d_tissue = np.array([inputs[f"d_tissue[{i}]"] for i in (1, 2, 3)])
-            d_trocar = np.array([inputs[f"d_trocar[{i}]"] for i in (1, 2, 3)])
-        else:
-            d_tissue = d_trocar = None
-        p, _ = self.reference.tip(t, d_tissue)
-        return {**pack("p_des", p), **pack("p_rcm", self.reference.rcm(d_trocar))}
+        u = np.array([inputs[n] for n in self.input_names], dtype=float)
+        return dict(zip(self.output_names, self.compute_array(t, u).tolist()))
 
     def compute_array(self, t, u):
-        """:meth:`compute` without mappings (the master's path): the same numpy operations on ``u``
-        (``d_tissue[1..3]``, ``d_trocar[1..3]`` when moving), the outputs ``p_des``, ``p_rcm`` in order."""
-        d_tissue, d_trocar = (u[:3], u[3:]) if self.moving else (None, None)  # results are new arrays
-        p, _ = self.reference.tip(t, d_tissue)
-        return np.concatenate((p, self.reference.rcm(d_trocar)))
+        """The outputs ``p_des``, ``p_rcm`` in order (a buffer reused by the next call) from ``u``
+        (``d_tissue[1..3]``, ``d_trocar[1..3]`` when moving)."""
+        p, _ = self._path.at(t)
+        y = self._y
+        if self.moving:
+            np.add(p, u[:3], out=y[:3])
+            np.add(self._rcm, u[3:], out=y[3:])
+        else:
+            y[:3] = p
+            y[3:] = self._rcm
+        return y

@@ -72,7 +72,8 @@ def library() -> ctypes.CDLL:
         "ctrl_model_init": ([vp, vp, cp], ip), "ctrl_n_inputs": ([vp], ip), "ctrl_n_outputs": ([vp], ip), "ctrl_reset": ([vp, vp], None),
         "ctrl_step": ([vp, vp, _D, _P, _P], ip), "ctrl_message": ([vp], cp),
         "ctrl_guard_count": ([vp, ip], ctypes.c_long), "ctrl_theta": ([vp, ip, _P], None),
-        "ctrl_path": ([vp, _D, _P, _P], None), "ctrl_plane_states": ([_P, _P, _D, _P, cp], ip),
+        "ctrl_path": ([vp, _D, _P, _P], None), "ctrl_path_of": ([vp, _D, _P, _P], None),
+        "ctrl_plane_states": ([_P, _P, _D, _P, cp], ip),
         "ctrl_desired_plane_states": ([_P, _P, _D, _P, cp], ip),
         "ctrl_desired_plane_rates": ([_P, _P, _P, _P, _D, _P, cp], ip),
         "ctrl_from_plane_states": ([_P, _D, _P, _P, cp], ip), "ctrl_velocity_map": ([_P, _P, _D, _P, cp], ip),
@@ -132,13 +133,7 @@ def make_decoupled_params(robot, reference, dt, gains, q_start=None, moving=Fals
 
 def _common(robot, reference, dt, ik_params, q_start, servo) -> CtrlParams:
     """The parameters both laws share: path, RCM point, arm, IK settings, servo model, start."""
-    c = CtrlParams()
-    traj = reference.trajectory
-    c.traj_kind = KINDS.index(traj.kind)
-    _fill(c.origin, traj.origin)
-    c.length, c.amplitude, c.cycles, c.duration, c.hold = (traj.length, traj.amplitude, traj.cycles,
-                                                           traj.duration, traj.hold)
-    _fill(c.rcm, reference.rcm())
+    c = _path_params(reference)
     c.ux_min, c.tool_length, c.dt = geometry.UX_MIN, robot.tool_length, dt
     _fill(c.q_min, robot.q_min)
     _fill(c.q_max, robot.q_max)
@@ -154,6 +149,36 @@ def _common(robot, reference, dt, ik_params, q_start, servo) -> CtrlParams:
         c.has_q_start = 1
         _fill(c.q_start, q_start)
     return c
+
+
+def _path_params(reference) -> CtrlParams:
+    """Parameters holding the reference path and the RCM point at rest (the other fields zero)."""
+    c = CtrlParams()
+    traj = reference.trajectory
+    c.traj_kind = KINDS.index(traj.kind)
+    _fill(c.origin, traj.origin)
+    c.length, c.amplitude, c.cycles, c.duration, c.hold = (traj.length, traj.amplitude, traj.cycles,
+                                                           traj.duration, traj.hold)
+    _fill(c.rcm, reference.rcm())
+    return c
+
+
+class ReferencePath:
+    """The desired tip path of a :class:`rcm_cosim.blocks.reference.Reference` evaluated by the core's
+    ``ctrl_path_of``: the same path the compiled controllers follow, one C call per time."""
+
+    def __init__(self, reference):
+        self.lib = library()
+        self._params = _path_params(reference)
+        self.p, self.v = np.zeros(3), np.zeros(3)
+        self._ptrs = (ctypes.byref(self._params), ptr(self.p), ptr(self.v))
+        self._call = self.lib.ctrl_path_of
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Tip position (m) and velocity (m/s) at ``t`` (s), in buffers reused by the next call."""
+        par, p, v = self._ptrs
+        self._call(par, t, p, v)
+        return self.p, self.v
 
 
 def _fuzzy(c: CtrlParams, fp) -> None:

@@ -64,7 +64,12 @@ static int check_ux(const double *u, double ux_min, char *msg)
 
 CTRL_API void ctrl_path(const CtrlModel *m, double t, double p[3], double v[3])
 {
-    const CtrlParams *a = &m->par;
+    ctrl_path_of(&m->par, t, p, v);
+}
+
+/* The path from the parameters alone (only its fields are read): the reference block's use. */
+CTRL_API void ctrl_path_of(const CtrlParams *a, double t, double p[3], double v[3])
+{
     double tau = (t - a->hold) / a->duration, y = 0.0, dy = 0.0;
     tau = tau < 0.0 ? 0.0 : (tau > 1.0 ? 1.0 : tau);
     const double s = pow(tau, 3.0) * (10.0 - 15.0 * tau + 6.0 * (tau * tau));

@@ -105,6 +105,7 @@ CTRL_API void ctrl_theta(const CtrlData *d, int plane, double *out);
 
 /* ---- the parts, exported for the tests against the numpy implementation ---- */
 CTRL_API void ctrl_path(const CtrlModel *m, double t, double p[3], double v[3]);
+CTRL_API void ctrl_path_of(const CtrlParams *par, double t, double p[3], double v[3]);
 CTRL_API int ctrl_plane_states(const double p_tip[3], const double u[3], double ux_min, double X[6], char *msg);
 CTRL_API int ctrl_desired_plane_states(const double tip[3], const double p_rcm[3], double ux_min, double X[6],
                                        char *msg);
