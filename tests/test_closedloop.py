@@ -131,16 +131,16 @@ def test_projection_singularity_is_refused():
 
 
 def test_fmu_error_mid_run_keeps_partial_results(tmp_path, monkeypatch):
-    compute = MPCFuzzyController.compute
+    compute_array = MPCFuzzyController.compute_array
 
-    def faulty(self, t, inputs):
-        out = compute(self, t, inputs)
+    def faulty(self, t, u):  # the master's path into the block (the compiled core's outputs)
+        y = compute_array(self, t, u)
         if t >= 0.05:
-            out = dict(out)
-            out["q_ref[2]"] = float("nan")
-        return out
+            y = y.copy()
+            y[self.output_names.index("q_ref[2]")] = float("nan")
+        return y
 
-    monkeypatch.setattr(MPCFuzzyController, "compute", faulty)
+    monkeypatch.setattr(MPCFuzzyController, "compute_array", faulty)
     with pytest.raises(CosimError) as err:
         closedloop.simulate(short("experiment-one-sine", 0.2), out_dir=tmp_path, progress=False)
     msg = str(err.value)
@@ -324,13 +324,13 @@ def test_an_arm_that_ends_the_run_is_a_safety_stop_with_the_fmus_message(tmp_pat
 def _capture_controller_inputs(monkeypatch):
     """Record the joint angles the MPC block is given at each of its samples: {t: q}."""
     seen = {}
-    compute = MPCFuzzyController.compute
+    compute_array = MPCFuzzyController.compute_array
 
-    def spy(self, t, inputs):
-        seen[round(t, 9)] = np.array([inputs[f"q[{i}]"] for i in range(1, 8)])
-        return compute(self, t, inputs)
+    def spy(self, t, u):  # the master's path into the block
+        seen[round(t, 9)] = np.array([u[self.input_names.index(f"q[{i}]")] for i in range(1, 8)])
+        return compute_array(self, t, u)
 
-    monkeypatch.setattr(MPCFuzzyController, "compute", spy)
+    monkeypatch.setattr(MPCFuzzyController, "compute_array", spy)
     return seen
 
 
