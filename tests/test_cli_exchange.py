@@ -5,14 +5,11 @@ from __future__ import annotations
 import argparse
 
 import pytest
+from fmpy.validation import validate_fmu
 
-pytest.importorskip("pythonfmu")
-
-from fmpy.validation import validate_fmu  # noqa: E402
-
-from rcm_cosim.exchange import ssp  # noqa: E402
-from rcm_cosim.cli.common import run_command  # noqa: E402
-from rcm_cosim.cli.exchange import add_exchange_parsers  # noqa: E402
+from rcm_cosim.exchange import ssp
+from rcm_cosim.cli.common import run_command
+from rcm_cosim.cli.exchange import add_exchange_parsers
 
 
 def main(argv):
@@ -22,13 +19,22 @@ def main(argv):
     return run_command(parser.parse_args(argv))
 
 
-def test_export_fmu(tmp_path, capsys):
+def test_export_fmu_is_native_by_default(tmp_path, capsys):
     assert main(["export-fmu", "--controller", "decoupled", "--out", str(tmp_path)]) == 0
-    path = tmp_path / "DecoupledController.fmu"
-    assert path.is_file() and validate_fmu(str(path)) == []
-    assert "rcm_cosim installed" in capsys.readouterr().out
+    paths = [tmp_path / "DecoupledController.fmu", tmp_path / "fmi3" / "DecoupledController.fmu"]
+    assert all(p.is_file() and validate_fmu(str(p)) == [] for p in paths)
+    out = capsys.readouterr().out
+    assert "FMI 2.0 Co-Simulation, native" in out and "FMI 3.0 Co-Simulation, native" in out
     with pytest.raises(SystemExit):
         main(["export-fmu", "--controller", "pid", "--out", str(tmp_path)])
+
+
+def test_export_fmu_python_controller(tmp_path, capsys):
+    pytest.importorskip("pythonfmu")
+    assert main(["export-fmu", "--controller", "decoupled", "--out", str(tmp_path), "--python-controller"]) == 0
+    path = tmp_path / "DecoupledController.fmu"
+    assert path.is_file() and validate_fmu(str(path)) == [] and not (tmp_path / "fmi3").exists()
+    assert "rcm_cosim installed" in capsys.readouterr().out
 
 
 def test_export_ssp_and_compare(tmp_path, capsys):

@@ -270,7 +270,7 @@ def test_bad_controller_parameter_is_refused_before_stepping(breathing, tmp_path
         ssp.load_ssp(bad)
     msg = str(info.value)
     assert "badctrl.ssp" in msg and "component 'ctrl'" in msg and "resources/MPCFuzzyController.fmu" in msg
-    assert "'controller.mpc.M' must be >= 1, got 0" in msg  # the scenario schema's bound
+    assert "mpc.M = 0: fixed at export (4)" in msg  # the native controller FMU's own check at initialisation
 
 
 # ----------------------------------------------------------------------------------------------

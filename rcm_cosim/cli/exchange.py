@@ -12,21 +12,27 @@ from rcm_cosim.app.progress import ProgressBar
 from rcm_cosim.cli.common import EXIT_OK
 from rcm_cosim.cli.helptext import subparser_kwargs
 from rcm_cosim.exchange.controller_fmu import KINDS, export_controller_fmu
+from rcm_cosim.exchange.native_fmu import export_native_controller_fmu
 from rcm_cosim.exchange.engines import ENGINES, EngineError, compare, run
 from rcm_cosim.exchange.ssp import check_ssp, export_ssp, scenario_of
 
 
 def cmd_export_fmu(args: argparse.Namespace) -> int:
-    """Write the controller block as an FMI 2.0 Co-Simulation FMU (PythonFMU)."""
-    path = export_controller_fmu(args.controller, args.out, args.scenario)
-    print(f"{path}  (FMI 2.0 Co-Simulation; needs a host Python with rcm_cosim installed: "
-          "pip install rcm-cosim[exchange])")
+    """Write the controller as native FMI 2.0 and 3.0 Co-Simulation FMUs (or, with --python-controller,
+    the block as a PythonFMU FMU)."""
+    if args.python_controller:
+        path = export_controller_fmu(args.controller, args.out, args.scenario)
+        print(f"{path}  (FMI 2.0 Co-Simulation, PythonFMU; needs a host Python with rcm_cosim installed: "
+              "pip install rcm-cosim[exchange])")
+        return EXIT_OK
+    for version, path in export_native_controller_fmu(args.controller, args.out, args.scenario).items():
+        print(f"{path}  (FMI {version} Co-Simulation, native: no Python needed by the host)")
     return EXIT_OK
 
 
 def cmd_export_ssp(args: argparse.Namespace) -> int:
     """Write a scenario's closed loop as an SSP 1.0 archive."""
-    path = export_ssp(args.scenario, args.out, stop_time=args.stop_time)
+    path = export_ssp(args.scenario, args.out, stop_time=args.stop_time, python_controller=args.python_controller)
     desc = check_ssp(path)
     e = desc.experiment
     print(f"{path}: {len(desc.components)} components ({', '.join(c.name for c in desc.components)}), "
@@ -58,15 +64,20 @@ def cmd_compare_engines(args: argparse.Namespace) -> int:
 def add_exchange_parsers(subparsers) -> None:
     """Add ``export-fmu``, ``export-ssp`` and ``compare-engines`` to the main parser's subparsers."""
     p = subparsers.add_parser("export-fmu", **subparser_kwargs(
-        "export-fmu", "write the controller as an FMI 2.0 Co-Simulation FMU",
-        "Write a controller block (MPC with fuzzy, MPC, decoupled) as an FMI 2.0 Co-Simulation FMU made with "
-        "PythonFMU, behind a small C status shim compiled at export (a C compiler is needed). The FMU runs on a "
-        "host with a Python that has rcm-cosim[exchange] installed; its parameters default to the scenario's."))
+        "export-fmu", "write the controller as native FMI 2.0 and 3.0 Co-Simulation FMUs",
+        "Write a controller (MPC with fuzzy, MPC, decoupled) as native FMI 2.0 (<out>/<Model>.fmu) and FMI 3.0 "
+        "(<out>/fmi3/<Model>.fmu) Co-Simulation FMUs compiled from C (a C compiler is needed; the build is "
+        "cached): the compiled controller core with the scenario's values frozen in (MPC gains, path, fuzzy "
+        "sets); no Python needed by the host. The MPC weights are fixed at export; delay, q_start, the fuzzy "
+        "gains, ik.* and decoupled.* are tunable at initialisation. --python-controller writes the block as a "
+        "PythonFMU FMU instead (FMI 2.0; the host needs a Python with rcm-cosim[exchange])."))
     p.add_argument("--controller", choices=KINDS, required=True, help="controller block to export")
     p.add_argument("--out", required=True, help="output folder (the file is <out>/<ModelName>.fmu)")
     p.add_argument("--scenario", default=None,
                    help="scenario embedded as the FMU's default (name or TOML path; default experiment-two-sine, "
                         "experiment-one-sine for decoupled)")
+    p.add_argument("--python-controller", action="store_true",
+                   help="write the PythonFMU controller (the Python block; needs a host Python) instead")
     p.set_defaults(func=cmd_export_fmu)
 
     p = subparsers.add_parser("export-ssp", **subparser_kwargs(
@@ -78,6 +89,8 @@ def add_exchange_parsers(subparsers) -> None:
                    help="packaged scenario name or TOML path (default: breathing)")
     p.add_argument("--out", required=True, help="the .ssp file to write")
     p.add_argument("--stop-time", type=float, default=None, help="stop time of the default experiment (s)")
+    p.add_argument("--python-controller", action="store_true",
+                   help="use the PythonFMU controller FMU (needs a host Python) instead of the native one")
     p.set_defaults(func=cmd_export_ssp)
 
     p = subparsers.add_parser("compare-engines", **subparser_kwargs(

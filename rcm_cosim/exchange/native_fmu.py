@@ -52,7 +52,10 @@ import shutil
 import sys
 import tempfile
 import time
+import zipfile
 from pathlib import Path
+
+import fmpy
 
 from rcm_cosim.exchange import controller_fmu as cfmu
 from rcm_cosim.native import build as native_build
@@ -62,7 +65,7 @@ from rcm_cosim.plants.cgen import c_num
 from rcm_cosim.plants.compiler import stamp_of
 from rcm_cosim.scenario import schema
 
-__all__ = ["FIXED", "export_native_controller_fmu", "model_folder_files"]
+__all__ = ["FIXED", "MARKER", "check_parameters", "export_native_controller_fmu", "model_folder_files"]
 
 #: FMU parameters fixed at export (their change needs the offline computation in Python).
 FIXED = ("dt", "mpc.p", "mpc.M", "mpc.q", "mpc.r", "mpc.v_max", "mpc.w_max", "fuzzy.n_sets", "fuzzy.overlap",
@@ -362,3 +365,57 @@ def _folder_key(folder: Path) -> str:
     for p in sorted(folder.iterdir()):
         h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
     return h.hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------------------------
+# checking parameter values (an SSP's) before any stepping
+# ----------------------------------------------------------------------------------------------
+
+#: A file only the native controller FMU carries (how :func:`check_parameters` recognises one).
+MARKER = "sources/ctrl_config.c"
+
+
+def check_parameters(fmu, values) -> list[str]:
+    """Problems of these parameter values for a native controller FMU: the FMU's own checks, run by
+    initialising one instance (FMPy) with them; the error messages it logs.
+
+    Returns an empty list when the FMU is not a native controller FMU (no :data:`MARKER`), names a variable
+    it lacks (the caller reports those), cannot be loaded on this platform, or initialises.
+    """
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+    with zipfile.ZipFile(fmu) as z:
+        if MARKER not in z.namelist():
+            return []
+    md = fmpy.read_model_description(str(fmu))
+    refs = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
+    if any(k not in refs for k in values):
+        return []
+    errors: list[str] = []
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, cat, msg: errors.append(msg.decode())
+                                       if status >= 3 else None)
+    cb.allocateMemory, cb.freeMemory = defaultCallbacks.allocateMemory, defaultCallbacks.freeMemory
+    with tempfile.TemporaryDirectory(prefix="rcm_cosim_ctrl_check_") as tmp:
+        try:
+            f = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(str(fmu), tmp),
+                          modelIdentifier=md.coSimulation.modelIdentifier, instanceName="check")
+            f.instantiate(callbacks=cb, loggingOn=True)
+        except Exception:  # another platform's binary: the FMU checks its values when run there
+            return []
+        try:
+            for name, value in values.items():
+                vr, typ = refs[name]
+                setter, cast = {"Real": (f.setReal, float), "Integer": (f.setInteger, int)}.get(
+                    typ, (f.setBoolean, bool))
+                setter([vr], [cast(value)])
+            f.setupExperiment(startTime=0.0)
+            f.enterInitializationMode()
+            f.exitInitializationMode()
+        except FMICallException:
+            errors = errors or ["the FMU refused its parameter values (no message logged)"]
+        finally:
+            f.freeInstance()
+            del f
+    return errors

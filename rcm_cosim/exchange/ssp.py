@@ -4,7 +4,8 @@ Archive layout written by :func:`export_ssp`::
 
     SystemStructure.ssd          the system (SSP 1.0 SystemStructureDescription)
     resources/LWR4plus.fmu       plant FMUs (and resources/OrganMotion.fmu, AbdominalWall.fmu when used)
-    resources/<Controller>.fmu   the controller FMU (rcm_cosim.exchange.controller_fmu)
+    resources/<Controller>.fmu   the controller FMU (native: rcm_cosim.exchange.native_fmu; PythonFMU:
+                                 rcm_cosim.exchange.controller_fmu)
     resources/scenario.json      the scenario table, for the reference path and the metrics
 
 In ``SystemStructure.ssd``: one ``ssd:Component`` per FMU with a ``ssd:Connector`` for each of its
@@ -82,6 +83,8 @@ from rcm_cosim.cosim.master import GRID_TOL, Master, time_grid
 from rcm_cosim.cosim.system import System
 from rcm_cosim.errors import RcmCosimError
 from rcm_cosim.exchange.controller_fmu import ExportError, check_parameters, default_values, export_controller_fmu
+from rcm_cosim.exchange import native_fmu
+from rcm_cosim.exchange.native_fmu import export_native_controller_fmu
 from rcm_cosim.exchange.trace import Trace, metrics_of
 from rcm_cosim.model import robot as robot_mod
 from rcm_cosim.plants.build import ensure_fmus
@@ -487,7 +490,7 @@ def _fmu_connections(plan) -> tuple[list[tuple[str, str]], dict[str, list[str]]]
 
 
 def export_ssp(scenario, out, *, fmus: Mapping[str, Any] | None = None, controller_fmu=None,
-               stop_time: float | None = None) -> Path:
+               stop_time: float | None = None, python_controller: bool = False) -> Path:
     """Write a scenario's closed loop (plant FMUs, controller FMU, connections, parameters) as SSP 1.0.
 
     Parameters
@@ -500,6 +503,9 @@ def export_ssp(scenario, out, *, fmus: Mapping[str, Any] | None = None, controll
         Plant FMUs by model name (default: :func:`rcm_cosim.plants.build.ensure_fmus`).
     controller_fmu : path-like, optional
         A controller FMU exported for this scenario (default: exported now).
+    python_controller : bool
+        Export the PythonFMU controller (:mod:`rcm_cosim.exchange.controller_fmu`, needs a host Python)
+        instead of the native one (:mod:`rcm_cosim.exchange.native_fmu`, the default).
     stop_time : float, optional
         Overrides the scenario's run.stop_time in the default experiment (s).
 
@@ -528,8 +534,10 @@ def export_ssp(scenario, out, *, fmus: Mapping[str, Any] | None = None, controll
     meta = {"name": scenario.name, "source": scenario.source, "table": scenario.raw,
             "q_start": [float(v) for v in q_start], "stop_time": stop}
     with tempfile.TemporaryDirectory(prefix="rcm_cosim_ssp_") as tmp:
-        if controller_fmu is None:
+        if controller_fmu is None and python_controller:
             controller_fmu = export_controller_fmu(kind, tmp, scenario, q_start)
+        elif controller_fmu is None:
+            controller_fmu = export_native_controller_fmu(kind, tmp, scenario, q_start, fmi_versions=("2.0",))["2.0"]
         comps.append(component_from_fmu("ctrl", controller_fmu, ctrl_start, inputs.get("ctrl", ())))
         return write_ssp(out, scenario.name, comps, pairs, Experiment(0.0, stop, scenario.step),
                          {SCENARIO_RESOURCE: json.dumps(meta, indent=1, default=list).encode()},
@@ -833,9 +841,11 @@ def _check_connectors(c: Component, info: ModelInfo, where: str, units: Mapping[
 
 def _check_parameters(c: Component, info: ModelInfo, fmu_file: Path, at: str, where: str) -> list[str]:
     """Each parameter value names a settable FMU variable and has its type and unit; the controller FMU's
-    own checks of its parameter values (:func:`rcm_cosim.exchange.controller_fmu.check_parameters`)."""
+    own checks of its parameter values (PythonFMU: :func:`rcm_cosim.exchange.controller_fmu.check_parameters`;
+    native: :func:`rcm_cosim.exchange.native_fmu.check_parameters`, which initialises one instance)."""
+    values = {k: v for k, (_, v, _) in c.parameters.items()}
     problems = [f"{at}: source '{c.source}': {p}"
-                for p in check_parameters(fmu_file, {k: v for k, (_, v, _) in c.parameters.items()})]
+                for p in check_parameters(fmu_file, values) + native_fmu.check_parameters(fmu_file, values)]
     for pname, (ptype, _, unit) in c.parameters.items():
         pat = f"{where}: component '{c.name}' parameter '{pname}'"
         v = info.variables.get(pname)
