@@ -10,7 +10,6 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-pytest.importorskip("pythonfmu")
 pytest.importorskip("libcosimpy")
 
 from rcm_cosim import scenario as scn  # noqa: E402
@@ -181,3 +180,14 @@ def test_the_realistic_arm_with_sensor_noise_runs_the_same_in_every_engine(tmp_p
     for a in engines.compare([block, master, fmpy], sc)[1:]:
         assert a.max_tip_m == 0.0 and a.same_printed, a
     assert np.abs(block.vector("lwr.q_msr", 7) - block.vector("lwr.q", 7)).max() > 1e-6  # the noise is there
+
+
+def test_native_controller_q_ref_equals_the_block_in_our_master(breathing):
+    """The SSP's controller is the native FMU (export_ssp's default): over 0.1 s in our master its q_ref and
+    qd_ref equal those of the Python block (the same compiled core through ctypes) to 1e-12."""
+    sc, path, _, _ = breathing
+    names = [f"ctrl.{n}[{i}]" for n in ("q_ref", "qd_ref") for i in range(1, 8)]
+    master = engines.run("master", path, stop_time=0.1, signals=names)
+    block = engines.run_block(sc, stop_time=0.1, signals=names)
+    assert np.abs(block["ctrl.q_ref[1]"] - block["ctrl.q_ref[1]"][0]).max() > 1e-6  # the reference moves
+    assert max(np.abs(master[n] - block[n]).max() for n in names) < 1e-12

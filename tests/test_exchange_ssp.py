@@ -42,8 +42,16 @@ SCHEMA = Path(fmpy.__file__).parent / "ssp" / "schema" / "SystemStructureDescrip
 
 @pytest.fixture(scope="module")
 def breathing(tmp_path_factory):
-    pytest.importorskip("pythonfmu")
+    """The flagship scenario's SSP with the native controller FMU (the default)."""
     return ssp.export_ssp("breathing", tmp_path_factory.mktemp("ssp") / "breathing.ssp", stop_time=0.2)
+
+
+@pytest.fixture(scope="module")
+def breathing_python(tmp_path_factory):
+    """The same with the PythonFMU controller FMU."""
+    pytest.importorskip("pythonfmu")
+    return ssp.export_ssp("breathing", tmp_path_factory.mktemp("ssp") / "breathing_py.ssp", stop_time=0.2,
+                          python_controller=True)
 
 
 def test_export_is_valid_against_the_ssp_schemas(breathing):
@@ -146,8 +154,8 @@ def test_a_small_step_is_written_as_omsimulator_reads_it(plants, tmp_path):
     assert len(rec) == 11
 
 
-# A host that is not a Python process (OMSimulator is a C++ program) loading the archive's controller FMU,
-# a PythonFMU: its binary leaves the Python C API undefined, so the host must have libpython loaded with
+# A host that is not a Python process (OMSimulator is a C++ program) loading the archive's controller FMU.
+# The native one needs nothing (the host runs with PATH alone in its environment). The PythonFMU one: its binary leaves the Python C API undefined, so the host must have libpython loaded with
 # global symbols before it (LD_PRELOAD), and the embedded interpreter needs PYTHONHOME and a PYTHONPATH that
 # reaches rcm_cosim, pythonfmu and pinocchio (PYTHONPATH entries are not site folders: the .pth files of a
 # venv are not read, so every folder they add is listed).
@@ -203,7 +211,9 @@ int main(int argc, char **argv) {
 """
 
 
-def _c_host_environment() -> dict[str, str]:
+def _c_host_environment(python: bool) -> dict[str, str]:
+    if not python:
+        return {"PATH": os.environ.get("PATH", "")}
     libpython = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("LDLIBRARY") or "")
     if not sysconfig.get_config_var("Py_ENABLE_SHARED") or not libpython.is_file():
         pytest.skip("this Python has no shared libpython to preload into a C host")
@@ -212,14 +222,16 @@ def _c_host_environment() -> dict[str, str]:
             "PYTHONPATH": os.pathsep.join(folders)}
 
 
-def test_the_controller_fmu_runs_in_a_c_host_as_in_fmpy(breathing, tmp_path):
+@pytest.mark.parametrize("python", [False, True], ids=["native", "pythonfmu"])
+def test_the_controller_fmu_runs_in_a_c_host_as_in_fmpy(python, request, tmp_path):
     """The archive's controller FMU, unmodified, in a C program (no Python in the host) gives the same
     outputs as in FMPy, step for step, with the inputs and parameters at the FMU's start values."""
     cc = shutil.which(sysconfig.get_config_var("CC") or "cc") or shutil.which("cc")
     if cc is None:
         pytest.skip("no C compiler")
-    env = _c_host_environment()
-    with zipfile.ZipFile(breathing) as z:
+    env = _c_host_environment(python)
+    archive = request.getfixturevalue("breathing_python" if python else "breathing")
+    with zipfile.ZipFile(archive) as z:
         z.extract("resources/MPCFuzzyController.fmu", tmp_path)
     fmu = tmp_path / "resources" / "MPCFuzzyController.fmu"
     unzip = fmpy.extract(str(fmu), str(tmp_path / "unzipped"))
