@@ -43,7 +43,9 @@ def test_both_fmi_versions_validate(exported):
     assert paths["3.0"].parent.name == "fmi3" and paths["2.0"].name == "MPCFuzzyController.fmu"
     for version, path in paths.items():
         assert validate_fmu(str(path)) == [], version
-        assert fmpy.read_model_description(str(path)).fmiVersion == version
+        md = fmpy.read_model_description(str(path))
+        assert md.fmiVersion == version and md.modelExchange is None  # Co-Simulation only
+        assert not md.coSimulation.canGetAndSetFMUstate  # the controller's state is not in its variables
 
 
 @pytest.mark.parametrize("kind", list(CASES))

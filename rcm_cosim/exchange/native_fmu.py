@@ -37,9 +37,10 @@ three more parameters ``ik.damping`` (m), ``ik.sigma_min`` and ``ik.k_null``. Pa
 Errors: a failed sample (a non-finite input, an IK failure, ...) makes ``fmi2DoStep`` return
 ``fmi2Error`` after logging the core's message (which names the input and the time).
 
-The FMU has the plumbing's Model Exchange interface too, but a sampled controller has no meaning there
-(its outputs change only in a Co-Simulation step); use it as Co-Simulation. FMU state get/set restores
-the variables only, not the controller's internal state (virtual tool, fuzzy weights).
+The FMU declares Co-Simulation only, without FMU state get/set (description.json ``co_simulation_only``):
+a sampled controller has no Model Exchange meaning, and the plumbing's FMU state holds the variables, not
+the controller's internal state (virtual tool, fuzzy weights). The binary still has those FMI functions
+(the plumbing's), which a host must not call for a capability the model description denies.
 """
 
 from __future__ import annotations
@@ -252,7 +253,7 @@ def _description(kind: str, scenario) -> dict:
                         "decoupled.*. Fixed at export (their change needs the offline gain computation): "
                         f"{', '.join(FIXED)}. Use as Co-Simulation."),
         "default_experiment": {"start": 0.0, "stop": float(scenario.stop_time), "step": float(scenario.step)},
-        "event_indicators": 0, "internal_step": None, "cs_step": "model",
+        "event_indicators": 0, "internal_step": None, "cs_step": "model", "co_simulation_only": True,
         "sources": sorted(_core_sources()) + ["ctrl_config.c", "ctrl_config.h"],
         "generated": ["lwr4plus"],
         "frames": "All vectors are in the robot base frame.",
@@ -316,7 +317,7 @@ def export_native_controller_fmu(kind: str, out_dir, scenario=None, q_start=None
     fmi_versions : tuple of str
         Which of "2.0", "3.0".
     validate : bool
-        Run ``fmpy.validation.validate_fmu`` on the FMI 2.0 FMU and raise ExportError on any problem.
+        Run ``fmpy.validation.validate_fmu`` on every FMU written and raise ExportError on any problem.
 
     Returns
     -------
@@ -341,8 +342,9 @@ def export_native_controller_fmu(kind: str, out_dir, scenario=None, q_start=None
             if dest.resolve() != built.resolve():
                 shutil.copyfile(built, dest)
             result[version] = dest
-    if validate and "2.0" in result:
-        cfmu._validate(result["2.0"])
+    if validate:
+        for path in result.values():
+            cfmu._validate(path)
     return result
 
 

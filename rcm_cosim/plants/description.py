@@ -146,7 +146,9 @@ def model_description_xml(spec: ModelSpec, guid: str = GUID_TOKEN, c_files: tupl
     """
     variables = spec.fmi2_variables()
     index = {v.name: k for k, v in enumerate(variables, start=1)}
-    common = 'canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="false"'
+    state = "false" if spec.co_simulation_only else "true"
+    common = (f'canGetAndSetFMUstate="{state}" canSerializeFMUstate="{state}" '
+              'providesDirectionalDerivative="false"')
     files = "".join(f'\n      <File name="{f}"/>' for f in c_files)
     source_block = f"\n    <SourceFiles>{files}\n    </SourceFiles>\n  " if c_files else ""
     lines = [
@@ -164,6 +166,8 @@ def model_description_xml(spec: ModelSpec, guid: str = GUID_TOKEN, c_files: tupl
         f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="true" '
         f'canInterpolateInputs="false" maxOutputDerivativeOrder="0" {common}>{source_block}</CoSimulation>',
     ]
+    if spec.co_simulation_only:
+        del lines[-2]
     lines += _header_tail(spec, variables, "2.0")
     for k, v in enumerate(variables, start=1):
         lines += _scalar_variable2(k, v, index)
@@ -230,7 +234,9 @@ def model_description_xml3(spec: ModelSpec, token: str = GUID_TOKEN) -> str:
         The instantiation token (the build derives it from the content hash).
     """
     vrs = value_references3(spec)
-    state_attrs = 'canGetAndSetFMUState="true" canSerializeFMUState="true" providesDirectionalDerivatives="false"'
+    state = "false" if spec.co_simulation_only else "true"
+    state_attrs = (f'canGetAndSetFMUState="{state}" canSerializeFMUState="{state}" '
+                   'providesDirectionalDerivatives="false"')
     early = "true" if spec.event_update else "false"  # only to end a step where the model asks to terminate
     lines = [
         '<?xml version="1.0" encoding="UTF-8"?>',
@@ -246,6 +252,8 @@ def model_description_xml3(spec: ModelSpec, token: str = GUID_TOKEN) -> str:
         f'maxOutputDerivativeOrder="0" hasEventMode="false" providesIntermediateUpdate="false" '
         f'mightReturnEarlyFromDoStep="{early}" {state_attrs}/>',
     ]
+    if spec.co_simulation_only:
+        del lines[-2]
     lines += _header_tail(spec, list(spec.variables), "3.0")
     lines += [_variable3(v, vrs) for v in spec.variables]
     indicators = [f"{EVENT_INDICATOR_NAME}[{j}]" for j in range(1, spec.event_indicators + 1)]

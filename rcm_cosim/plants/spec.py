@@ -187,6 +187,9 @@ class ModelSpec:
     variables: tuple[Variable, ...] = field(repr=False)
     event_update: bool = False
     enumerations: dict = field(default_factory=dict)
+    #: Co-Simulation only, without FMU state get/set (description.json "co_simulation_only": true): a model
+    #: whose state lives outside the variables (a sampled controller's), meaningless in Model Exchange.
+    co_simulation_only: bool = False
 
     def by_type(self, type_: str) -> list[Variable]:
         """Variables of one type, in storage order."""
@@ -488,8 +491,9 @@ def _check_description(desc_path: Path, desc: dict, folder: Path, names: set, ha
         raise FmuBuildError(f"{desc_path}: a model with states integrated by RK4 needs 'internal_step'")
     if internal_step is not None and internal_step not in names:
         raise FmuBuildError(f"{desc_path}: internal_step {internal_step!r} is not a variable")
-    if not isinstance(desc.get("event_update", False), bool):
-        raise FmuBuildError(f"{desc_path}: event_update must be true or false")
+    for key in ("event_update", "co_simulation_only"):
+        if not isinstance(desc.get(key, False), bool):
+            raise FmuBuildError(f"{desc_path}: {key} must be true or false")
     exp = desc.get("default_experiment", {})
     for key in ("start", "stop", "step"):
         if not isinstance(exp.get(key), (int, float)):
@@ -543,4 +547,5 @@ def load_spec_folder(folder: str | Path, named: Callable[[], dict] = dict,
         equations=tuple(desc.get("equations", [])), assumptions=tuple(desc.get("assumptions", [])),
         references=tuple(desc.get("references", [])), groups=tuple(groups), variables=tuple(variables),
         event_update=bool(desc.get("event_update", False)), enumerations=ctx.enumerations,
+        co_simulation_only=bool(desc.get("co_simulation_only", False)),
     )
