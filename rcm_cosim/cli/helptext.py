@@ -52,6 +52,7 @@ EXAMPLES = {
     ],
     "export-fmu": [
         "rcm-cosim export-fmu --controller mpc-fuzzy --out fmus",
+        "rcm-cosim export-fmu --controller decoupled --python-controller --out fmus-python  # PythonFMU",
     ],
     "export-ssp": [
         "rcm-cosim export-ssp experiment-two-sine --stop-time 0.5 --out system.ssp",

@@ -57,6 +57,8 @@ import zipfile
 from pathlib import Path
 
 import fmpy
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
 from rcm_cosim.exchange import controller_fmu as cfmu
 from rcm_cosim.native import build as native_build
@@ -384,9 +386,6 @@ def check_parameters(fmu, values) -> list[str]:
     Returns an empty list when the FMU is not a native controller FMU (no :data:`MARKER`), names a variable
     it lacks (the caller reports those), cannot be loaded on this platform, or initialises.
     """
-    from fmpy.fmi1 import FMICallException
-    from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-
     with zipfile.ZipFile(fmu) as z:
         if MARKER not in z.namelist():
             return []
