@@ -1,4 +1,4 @@
-"""Interchange formats: the controller as an FMI 2.0 Co-Simulation FMU, the closed loop as an SSP 1.0
+"""Interchange formats: the controller as an FMI Co-Simulation FMU, the closed loop as an SSP 1.0
 archive, and the same archive run by other co-simulation engines.
 
 "Exchange" here means exchanging models with other tools only; Model Exchange (the FMI interface) is
@@ -6,10 +6,15 @@ part of the co-simulation engine, in :mod:`rcm_cosim.cosim.me`.
 
 Modules
 -------
+native_fmu
+    :func:`export_native_controller_fmu` writes the controller (``mpc-fuzzy``, ``mpc``, ``decoupled``) as
+    native FMI 2.0 and 3.0 CS FMUs compiled from C (the compiled controller core with the scenario's
+    values frozen in); no Python needed by the host. The default of ``rcm-cosim export-fmu`` and of
+    :func:`export_ssp`.
 controller_fmu
     :func:`export_controller_fmu` writes the controller block (``mpc-fuzzy``, ``mpc``, ``decoupled``) as
     an FMI 2.0 CS FMU made with PythonFMU; the FMU needs a host Python with ``rcm_cosim`` (and
-    ``pythonfmu``) installed: ``pip install rcm-cosim[exchange]``.
+    ``pythonfmu``) installed: ``pip install rcm-cosim[exchange]`` (``--python-controller``).
 ssp
     :func:`export_ssp` writes a scenario's closed loop as an SSP 1.0 archive (with the step annotations
     that libcosim and OMSimulator read); :func:`load_ssp` reads one back into a
