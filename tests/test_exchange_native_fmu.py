@@ -213,3 +213,42 @@ def test_second_export_reuses_the_cached_build(exported, tmp_path, capsys):
     path = native_fmu.export_native_controller_fmu("mpc", tmp_path, scenario("mpc"), fmi_versions=("2.0",))["2.0"]
     assert "built the native controller FMU" not in capsys.readouterr().err
     assert path.read_bytes() == exported["mpc"]["2.0"].read_bytes()
+
+
+def _run3(path, n, h, d_paper):
+    """Outputs q_ref, qd_ref of the FMI 3.0 FMU after each of n steps, with d_paper[1] = d_paper(t)."""
+    from fmpy.fmi3 import FMU3Slave
+
+    md = fmpy.read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    f = FMU3Slave(guid=md.guid, unzipDirectory=fmpy.extract(str(path)),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c3")
+    f.instantiate()
+    f.enterInitializationMode(startTime=0.0)
+    f.exitInitializationMode()
+    outs = [vr[f"{b}[{i}]"] for b in ("q_ref", "qd_ref") for i in range(1, 8)]
+    rows = []
+    for k in range(n):
+        f.setFloat64([vr["d_paper[1]"]], [d_paper(k * h)])
+        f.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
+        rows.append(f.getFloat64(outs))
+    f.terminate()
+    f.freeInstance()
+    return np.array(rows)
+
+
+def test_fmi3_fmu_gives_the_fmi2_outputs(exported):
+    paths, n, h = exported["mpc-fuzzy"], 100, 0.001
+    d_paper = lambda t: 0.002 * np.sin(20 * t)  # noqa: E731
+    s = Slave(paths["2.0"])
+    try:
+        s.init()
+        rows = []
+        for k in range(n):
+            s.set({"d_paper[1]": d_paper(k * h)})
+            s.fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
+            rows.append(s.real([f"{b}[{i}]" for b in ("q_ref", "qd_ref") for i in range(1, 8)]))
+    finally:
+        s.close()
+    two, three = np.array(rows), _run3(paths["3.0"], n, h, d_paper)
+    assert np.abs(np.diff(two, axis=0)).max() > 0 and np.array_equal(two, three)
