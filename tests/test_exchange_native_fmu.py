@@ -174,7 +174,7 @@ def _init_error(path, values) -> str:
     ({"mpc.q[1]": 123.0}, "mpc.q[1] = 123: fixed at export"),
     ({"fuzzy.gamma[2]": -1.0}, "fuzzy.gamma[2] = -1: must be > 0"),
     ({"q_start[4]": 10.0}, "q_start[4] = 10 rad: outside the joint limits"),
-    ({"ik.sigma_min": 0.0}, "ik.sigma_min = 0: must be > 0"),
+    ({"ik.sigma_min": -0.5}, "ik.sigma_min = -0.5: must be >= 0"),
 ])
 def test_bad_parameter_fails_exit_initialisation_naming_it(exported, values, message):
     assert message in _init_error(exported["mpc-fuzzy"]["2.0"], values)
