@@ -89,17 +89,28 @@ def test_closed_loop_in_fmpy_matches_the_block_run(exported, kind):
     assert np.abs(tips - block).max() < 1e-9
 
 
-def test_tuned_gamma_matches_the_block_with_that_gamma(exported):
-    """fuzzy.gamma is tunable: the FMU with gamma x 50 runs as the block built from a scenario with it."""
-    base = scenario("mpc-fuzzy", **{"run.stop_time": 0.2})
-    gamma = [50.0 * g for g in base.controller.fuzzy["gamma"]]
-    sc = scenario("mpc-fuzzy", **{"run.stop_time": 0.2, "controller.fuzzy.gamma": gamma})
-    path = exported["mpc-fuzzy"]["2.0"]
-    params = {**_starts(path), **{f"fuzzy.gamma[{i + 1}]": g for i, g in enumerate(gamma)}}
-    tips = fmpy_loop(sc, path, params, 0.2)
+TUNED = [  # kind, scenario field, how it is scaled, the FMU parameters of that field
+    ("mpc-fuzzy", "controller.fuzzy.gamma", 50.0, "fuzzy.gamma[{i}]"),
+    ("mpc-fuzzy", "controller.ik.k_null", 4.0, "ik.k_null"),
+    ("decoupled", "controller.decoupled.k_tip", 2.0, "decoupled.k_tip"),
+]
+
+
+@pytest.mark.parametrize("kind, field, scale, name", TUNED, ids=[t[1] for t in TUNED])
+def test_tuned_parameter_matches_the_block_built_with_it(exported, kind, field, scale, name):
+    """A tunable parameter set at initialisation runs as the block built from a scenario with that value."""
+    base = scenario(kind, **{"run.stop_time": 0.2})
+    node = base.config
+    for key in field.split("."):
+        node = node[key]
+    value = [scale * v for v in node] if isinstance(node, (list, tuple)) else scale * node
+    sc = scenario(kind, **{"run.stop_time": 0.2, field: value})
+    path = exported[kind]["2.0"]
+    tuned = ({name.format(i=i + 1): v for i, v in enumerate(value)} if isinstance(value, list) else {name: value})
+    tips = fmpy_loop(sc, path, {**_starts(path), **tuned}, 0.2)
     block = closedloop.simulate(sc, progress=False, check=False).recording.vector("lwr.p_tip", 3)
     untuned = closedloop.simulate(base, progress=False, check=False).recording.vector("lwr.p_tip", 3)
-    assert np.abs(block - untuned).max() > 1e-12  # the gain matters over this run
+    assert np.abs(block - untuned).max() > 1e-12  # the parameter matters over this run
     assert np.abs(tips - block).max() < 1e-9
 
 
