@@ -191,3 +191,21 @@ def test_native_controller_q_ref_equals_the_block_in_our_master(breathing):
     block = engines.run_block(sc, stop_time=0.1, signals=names)
     assert np.abs(block["ctrl.q_ref[1]"] - block["ctrl.q_ref[1]"][0]).max() > 1e-6  # the reference moves
     assert max(np.abs(master[n] - block[n]).max() for n in names) < 1e-12
+
+
+@pytest.mark.slow
+def test_flagship_native_controller_agrees_in_every_engine_over_the_whole_run(tmp_path):
+    """The flagship scenario as packaged (realistic arm, abdominal wall, breathing organ), its SSP with the
+    native controller FMU (the default), over the whole run: FMPy in our master's order gives our master's
+    tip exactly, libcosim gives FMPy-in-Jacobi-order's to 1e-9 m (both pairs exchange alike), and our
+    master running the SSP gives the controller block's run to 1e-9 m."""
+    sc = scn.load("breathing")
+    path = ssp.export_ssp(sc, tmp_path / "breathing.ssp")
+    traces = {e: engines.run(e, path) for e in engines.ENGINES + ("fmpy-jacobi",)}
+    block = engines.run_block(sc)
+    pairs = {"master~fmpy": ("master", "fmpy"), "jacobi~libcosim": ("fmpy-jacobi", "libcosim")}
+    for name, (a, b) in pairs.items():
+        agreement = engines.compare([traces[a], traces[b]], sc)[1]
+        assert agreement.max_tip_m < 1e-9, (name, agreement)
+    assert engines.compare([block, traces["master"]], sc)[1].max_tip_m < 1e-9
+    assert traces["master"].time[-1] == pytest.approx(sc.stop_time) and sc.stop_time > 10
