@@ -17,15 +17,23 @@ this tree's, so that the figures side by side see the same machine load. ``--bas
 Usage::
 
     python benchmarks/bench_fmu_step.py [--stop-time 10] [--h-internal H] [--repeat 3] [--baseline main]
+    python benchmarks/bench_fmu_step.py --accuracy 10 [--stop-time 2] [--amplitude 0.05] [--friction-scale 1]
+    python benchmarks/bench_fmu_step.py --accuracy 10 --stop-time 2 --closed-loop experiment-one-sine
 
 Prints the best-of-``repeat`` wall time per step of each (and the CPU time of the loop's doStep calls
 alone, less sensitive to the machine's load), the ratio simulate_fmu / loop per FMU, the
 ratio LWR4plusElastic / LWR4plus of each way, and with a baseline the ratio baseline / this tree.
+
+Accuracy (``--accuracy N``, no timing): max |q - q_ref| and |theta - theta_ref| of each arm at its defaults
+against classical RK4 at 1/N of the step RK4 needs (LWR4plusElastic with ``integrator`` 0 at 1/15000 s / N),
+over the sine command of ``--amplitude``; with ``--closed-loop SCENARIO`` over that packaged scenario's
+closed loop instead (max |q - q_ref| of the realistic arm).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import shutil
 import subprocess
@@ -43,24 +51,30 @@ ARMS = ("LWR4plus", "LWR4plusElastic")
 
 
 def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | None,
-              record: list | None = None) -> tuple[float, float]:
+              record: list | None = None, start: dict | None = None, amplitude: float = 0.05) -> tuple[float, float]:
     """Wall time [s] of the FMU2Slave loop (instantiate/initialise excluded) and CPU time [s] of this thread
     in its doStep calls alone (the FMU's own step plus one ctypes call; CPU time, so that other processes on
     a loaded machine count less than in the wall time); with ``record``, the link angles q [rad] after every step
-    are appended to it (inside the timed loop: for accuracy runs only)."""
+    are appended to it, and the motor angles theta [rad] after them where the FMU has them (inside the timed loop:
+    for accuracy runs only); ``start`` holds further parameter start values by name (Integer or Real). The
+    command is q_start plus a sine of ``amplitude`` [rad] at 0.5 Hz on every joint."""
     md = read_model_description(str(path))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     inputs = ([f"q_ref[{i}]" for i in range(1, 8)] + [f"qd_ref[{i}]" for i in range(1, 8)]
               + [f"f_tip[{i}]" for i in range(1, 4)])
     outputs = ([f"{n}[{i}]" for n in ("q", "qd", "tau") for i in range(1, 8)]
                + [f"{n}[{i}]" for n in ("p_tip", "v_tip", "p_flange", "u_tool") for i in range(1, 4)] + ["time"])
+    recorded = [vr[f"{n}[{i}]"] for n in ("q", "theta") for i in range(1, 8) if f"{n}[{i}]" in vr]
     vin, vout = [vr[n] for n in inputs], [vr[n] for n in outputs]
+    integer = {v.name for v in md.modelVariables if v.type == "Integer"}
     q_start = [float(v.start) for v in md.modelVariables if v.name.startswith("q0[")]
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
                     instanceName="bench")
     fmu.instantiate()
     if h_internal is not None:
         fmu.setReal([vr["h_internal"]], [h_internal])
+    for name, value in (start or {}).items():
+        (fmu.setInteger if name in integer else fmu.setReal)([vr[name]], [value])
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
@@ -69,15 +83,15 @@ def run_slave(path, unzipdir, stop_time: float, h: float, h_internal: float | No
     t0 = time.perf_counter()
     for k in range(n):
         t = k * h
-        s = 0.05 * math.sin(2.0 * math.pi * 0.5 * t)
-        c = 0.05 * 2.0 * math.pi * 0.5 * math.cos(2.0 * math.pi * 0.5 * t)
+        s = amplitude * math.sin(2.0 * math.pi * 0.5 * t)
+        c = amplitude * 2.0 * math.pi * 0.5 * math.cos(2.0 * math.pi * 0.5 * t)
         fmu.setReal(vin, [q + s for q in q_start] + [c] * 7 + [0.0, 0.0, -1.0])
         ta = time.thread_time()
         fmu.doStep(t, h)
         in_step += time.thread_time() - ta
         values = fmu.getReal(vout)
         if record is not None:
-            record.append(values[:7])
+            record.append(fmu.getReal(recorded))
     elapsed = time.perf_counter() - t0
     fmu.terminate()
     fmu.freeInstance()
@@ -105,28 +119,62 @@ def measure(path, stop_time: float, h: float, h_internal: float | None, repeat: 
     return slave, sim, do_step
 
 
-def accuracy(paths: dict, stop_time: float, h: float, refine: int) -> dict[str, tuple[float, float]]:
-    """Per arm: max |q - q_ref| [rad] over all steps and joints of this tree's FMU at its default h_internal
-    against a reference run with h_internal / ``refine`` (the integration error), and against the FMU of
-    ``paths`` at the default step (the change of the outputs between the two builds)."""
+#: The reference of ``--accuracy``: classical RK4 (LWR4plusElastic's integrator 0) at the step it needs for
+#: stability, s (LWR4plusElastic: 1/15000 s, its motor friction's limit, description.json; LWR4plus, which has
+#: only RK4: its default h_internal), divided by the refinement.
+RK4_STEP = {"LWR4plusElastic": 1.0 / 15000.0}
+
+
+def rk4_step(name: str) -> float:
+    """The classical RK4 step [s] the reference of ``--accuracy`` refines, for arm ``name``."""
+    if name in RK4_STEP:
+        return RK4_STEP[name]
+    md = read_model_description(str(fmu_path(name)))
+    return float(next(v.start for v in md.modelVariables if v.name == "h_internal"))
+
+
+def accuracy(paths: dict, stop_time: float, h: float, refine: int, amplitude: float = 0.05,
+             friction_scale: float = 1.0) -> dict[str, tuple[float, float]]:
+    """Per arm: max |q - q_ref| and |theta - theta_ref| [rad] over all steps and joints of this tree's FMU
+    at its defaults against a reference run with classical RK4 at ``rk4_step(name) / refine`` (the integration
+    error), and against the FMU of ``paths`` at its defaults (the change of the outputs between the two builds);
+    ``amplitude`` [rad] of the sine command, ``friction_scale`` [1] on every run."""
     out = {}
     for name in ARMS:
         runs = {}
-        for key, path, h_int in (("default", fmu_path(name), None), ("other", paths[name], None),
-                                 ("reference", fmu_path(name), None)):
-            if key == "reference":
-                md = read_model_description(str(path))
-                h_int = float(next(v.start for v in md.modelVariables if v.name == "h_internal")) / refine
+        common = {"friction_scale": friction_scale}
+        reference = {**common, "integrator": 0} if name == "LWR4plusElastic" else common
+        for key, path, h_int, start in (("default", fmu_path(name), None, common),
+                                        ("other", paths[name], None, common),
+                                        ("reference", fmu_path(name), rk4_step(name) / refine, reference)):
             unzipdir = extract(str(path))
             try:
                 runs[key] = []
-                run_slave(path, unzipdir, stop_time, h, h_int, record=runs[key])
+                run_slave(path, unzipdir, stop_time, h, h_int, record=runs[key], start=start, amplitude=amplitude)
             finally:
                 shutil.rmtree(unzipdir, ignore_errors=True)
-        q = {k: [x for row in v for x in row] for k, v in runs.items()}
-        out[name] = (max(abs(a - b) for a, b in zip(q["default"], q["reference"])),
-                     max(abs(a - b) for a, b in zip(q["default"], q["other"])))
+        x = {k: [v for row in rows for v in row] for k, rows in runs.items()}
+        out[name] = (max(abs(a - b) for a, b in zip(x["default"], x["reference"])),
+                     max(abs(a - b) for a, b in zip(x["default"], x["other"])))
     return out
+
+
+def closed_loop_accuracy(scenario: str, duration: float, refine: int) -> float:
+    """Max |q - q_ref| [rad] over the closed loop of packaged ``scenario`` (its trajectory and run ``duration``
+    [s] long, the realistic arm of its plant profile) at the arm FMU's defaults against the same loop with the
+    arm on classical RK4 at ``rk4_step / refine`` (the loop's other parts unchanged)."""
+    from rcm_cosim.app.closedloop import build_system
+    from rcm_cosim.cosim.master import Master
+    from rcm_cosim.scenario.loader import load, replace
+
+    sc = replace(load(scenario), **{"trajectory.duration": duration, "run.stop_time": duration})
+    q = []
+    for start in ({}, {"integrator": 0, "h_internal": rk4_step(sc.plant.arm_fmu) / refine}):
+        system, _ = build_system(sc)
+        lwr = system.fmus["lwr"]
+        system.fmus["lwr"] = dataclasses.replace(lwr, start={**lwr.start, **start})
+        q.append(Master(progress=False).run(system, sc.stop_time, sc.step).vector("lwr.q"))
+    return float(abs(q[0] - q[1]).max())
 
 
 def build_baseline(rev: str, out: Path) -> dict[str, Path]:
@@ -175,17 +223,29 @@ def main(argv=None) -> None:
     parser.add_argument("--baseline", default="main",
                         help="git revision whose plant sources are measured beside this tree's ('none': skip)")
     parser.add_argument("--accuracy", type=int, default=0, metavar="N",
-                        help="instead of timing: max |dq| of the default h_internal against h_internal / N, "
-                             "and against the baseline build")
+                        help="instead of timing: max |dq|, |dtheta| of the defaults against classical RK4 at "
+                             "its RK4 step / N, and against the baseline build")
+    parser.add_argument("--amplitude", type=float, default=0.05, help="--accuracy: the sine command's amplitude, rad")
+    parser.add_argument("--friction-scale", type=float, default=1.0, help="--accuracy: friction_scale of every run")
+    parser.add_argument("--closed-loop", metavar="SCENARIO", default=None,
+                        help="--accuracy: instead, the closed loop of this packaged scenario (LWR4plusElastic's "
+                             "plant profile), trajectory and run --stop-time long")
     args = parser.parse_args(argv)
+    if args.accuracy and args.closed_loop:
+        err = closed_loop_accuracy(args.closed_loop, args.stop_time, args.accuracy)
+        print(f"closed loop of {args.closed_loop} ({args.stop_time:g} s trajectory): max |dq| of the arm's defaults "
+              f"against RK4 at its RK4 step / {args.accuracy}: {err:.3e} rad")
+        return
     if args.accuracy:
         if args.baseline == "none":
             parser.error("--accuracy compares with the baseline build: give --baseline REV")
         with tempfile.TemporaryDirectory() as tmp:
-            result = accuracy(build_baseline(args.baseline, Path(tmp)), args.stop_time, 1e-3, args.accuracy)
-        print(f"{args.stop_time:g} s of the sine command, 1 ms steps; max |dq| over all steps and joints, rad")
+            result = accuracy(build_baseline(args.baseline, Path(tmp)), args.stop_time, 1e-3, args.accuracy,
+                              args.amplitude, args.friction_scale)
+        print(f"{args.stop_time:g} s of the {args.amplitude:g} rad sine command, 1 ms steps; max |dq| and |dtheta| over all steps and "
+              "joints, rad")
         for name, (err, change) in result.items():
-            print(f"  {name}: default h_internal vs h_internal/{args.accuracy}: {err:.3e}; "
+            print(f"  {name}: defaults vs RK4 at {rk4_step(name):.4g} s / {args.accuracy}: {err:.3e}; "
                   f"this tree vs baseline {args.baseline} (both default): {change:.3e}")
         return
     h = 1e-3

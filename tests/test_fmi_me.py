@@ -70,7 +70,7 @@ def _start(q0, **extra):
     return s
 
 
-#: Default internal RK4 step (s) of each arm FMU's CS interface (the elastic arm's: 5 per joint-control tick).
+#: Internal RK4 step (s) of each arm FMU's CS interface (the elastic arm's with integrator 0: 5 per joint-control tick).
 ARM_H_INT = {"LWR4plus": H_INT, "LWR4plusElastic": 1.0 / 15000.0}
 
 
@@ -82,8 +82,9 @@ def test_me_rk4_matches_cs(arm):
     interface: the same sub-steps (measured 9e-16 rad, 3e-13 rad/s, 2e-11 N m)."""
     path, h_int = ensure_fmus()[arm], ARM_H_INT[arm]
     q0 = np.array(LWR4PLUS.q_start)
-    cs = _drive(FMU(path, "lwr"), _start(q0, h_internal=h_int), q0)
-    me = _drive(MEModel(path, "lwr", Integrator("rk4", h_int)), _start(q0, h_internal=h_int), q0)
+    rk4 = {"integrator": 0} if arm == "LWR4plusElastic" else {}  # its CS default is the exponential RK4
+    cs = _drive(FMU(path, "lwr"), _start(q0, h_internal=h_int, **rk4), q0)
+    me = _drive(MEModel(path, "lwr", Integrator("rk4", h_int)), _start(q0, h_internal=h_int, **rk4), q0)
     assert np.abs(cs[:, :7] - cs[0, :7]).max() > 0.01  # the arm moves
     d = np.abs(me - cs)
     assert d[:, :7].max() < 1e-12 and d[:, 14:17].max() < 1e-12

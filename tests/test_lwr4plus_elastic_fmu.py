@@ -729,3 +729,58 @@ def test_accepted_range_bounds_are_the_interface_ones(path, unzipdir):
 
 if __name__ == "__main__":  # refused-command cases, one per process
     print(json.dumps(run_range_case(sys.argv[1], sys.argv[2])))
+
+
+# ----------------------------------------------------------------------------- the Co-Simulation integrator
+
+FINE = {"integrator": 0, "h_internal": 1.0 / 150000.0}  # classical RK4 at 1/10 of the step it needs (1/15000 s)
+
+
+def test_exponential_rk4_matches_the_fine_reference_at_low_speed(path, unzipdir, defaults):
+    """Creep at low speed, the stiff regime of the smoothed Coulomb friction: servo off, no gravity, a
+    0.5 N push at the tip, so every motor creeps with |thetad| well below v_s (the friction's slope
+    f_c / v_s then sets a 1/(10-40 us) rate). The default step (exponential RK4, 1/6000 s) agrees with
+    classical RK4 at 1/150000 s to 1e-7 rad (the aim the docs state; measured 3.5e-9 rad, and 3.2e-8 at
+    1/3000 s), the creep rate to 1e-6 relative (measured 1.5e-7; 1.5e-6 at 1/3000 s), and the
+    creep is the quasi-steady one of the closed form, the friction carrying the joint torque:
+    f_c tanh(thetad / v_s) + f_v thetad = -tau_J (B thetadd is small against it)."""
+    assert defaults["integrator"] == 1 and defaults["h_internal"] == pytest.approx(1.0 / 6000.0)
+    start = {**QUIET, "servo_on": False, **array_start("gravity", [0.0, 0.0, 0.0])}
+    push = {**array_start("f_tip", [0.3, 0.0, -0.4])}
+    outputs = Q + THETA + THETAD + TAU_J
+    default = run(path, unzipdir, start, 300, outputs, commands=lambda k: push)
+    fine = run(path, unzipdir, {**start, **FINE}, 300, outputs, commands=lambda k: push)
+    assert np.abs(default[:, :14] - fine[:, :14]).max() < 1e-7
+    thetad, tau_j = default[-1, 14:21], default[-1, 21:]
+    vs = defaults["friction_smoothing"]
+    assert 1e-5 < np.abs(thetad).max() < 0.3 * vs  # it creeps, inside the smoothing band
+    f_c = oracle.vector(defaults, "friction_coulomb")
+    f_v = oracle.vector(defaults, "friction_viscous")
+    friction = f_c * np.tanh(thetad / vs) + f_v * thetad
+    assert np.abs(friction + tau_j).max() < 1e-3 * np.abs(tau_j).max()
+    assert np.abs(thetad - fine[-1, 14:21]).max() < 1e-6 * np.abs(thetad).max()
+
+
+def _init_messages(path, unzipdir, start: dict) -> list[str]:
+    s = Slave(path, unzipdir)
+    try:
+        s.init(start)
+    finally:
+        s.close()
+    return [m for _, m in s.messages]
+
+
+def test_step_warning_follows_the_integrator(path, unzipdir):
+    """The initialisation warns when the internal step is beyond the scheme's stability limit: not at
+    the defaults; classical RK4 at the default 1/6000 s is beyond its friction limit (2.785 / 30335 s, joint
+    7's, the stiffest at the defaults); the exponential RK4 has no friction limit (none even with
+    friction_scale 10),
+    only the wrist's link-side mode's, and reaches it only when the ticks are slower than h_internal."""
+    assert not any("stability limit" in m for m in _init_messages(path, unzipdir, {}))
+    assert not any("stability limit" in m for m in _init_messages(path, unzipdir, {"friction_scale": 10.0}))
+    rk4 = _init_messages(path, unzipdir, {"integrator": 0})
+    assert any("RK4 stability limit" in m and "joint 7's motor friction" in m for m in rk4), rk4
+    slow = {"control_rate": 1000.0, "h_internal": 1.0 / 2000.0}
+    link = _init_messages(path, unzipdir, slow)
+    assert any("link-side mode of joint 7" in m for m in link), link
+    assert not any("stability limit" in m for m in _init_messages(path, unzipdir, {**slow, "h_internal": 1 / 2500}))

@@ -334,24 +334,118 @@ static double tick_time(const Model *m, long k) { return m->r[R_t_start] + (doub
 
 /* ------------------------------------------------------------------ initialisation and events */
 
-/* Co-Simulation: warns when h_internal is beyond RK4's stability limit (2.785 on the negative real
- * axis) for the stiffest real mode, the motor-side friction near zero speed, whose rate is
- * (friction_scale (f_c / v_s + f_v) + D_J) / B (from the parameters alone; the link modes are slower
- * at the defaults, see description.json). */
+/* |R(z)| of classical RK4, R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24, at z = x + i y. */
+static double rk4_gain(double x, double y)
+{
+    /* Horner in complex arithmetic: R = 1 + z (1 + z (1/2 + z (1/6 + z/24))) */
+    static const double c[4] = {1.0 / 6.0, 0.5, 1.0, 1.0};
+    double re = 1.0 / 24.0, im = 0.0;
+    int k;
+    for (k = 0; k < 4; ++k) {
+        const double t = re * x - im * y + c[k];
+        im = re * y + im * x;
+        re = t;
+    }
+    return sqrt(re * re + im * im);
+}
+
+/* The largest step h with |R(h lambda)| <= 1 for the mode lambda = lr + i li (lr < 0), by bisection. */
+static double rk4_limit(double lr, double li)
+{
+    const double mod = sqrt(lr * lr + li * li);
+    double lo = 0.0, hi = 3.0 / mod; /* RK4's stability region lies within |z| < 2.9 */
+    int it;
+    for (it = 0; it < 60; ++it) {
+        const double h = 0.5 * (lo + hi);
+        if (rk4_gain(h * lr, h * li) <= 1.0) {
+            lo = h;
+        } else {
+            hi = h;
+        }
+    }
+    return lo;
+}
+
+/* The stiffest link-side mode at q0 with the motors held, an estimate: the largest eigenvalue mu of
+ * M(q0)^-1 K_J (power iteration; the ABA at zero rates and zero gravity gives M^-1 tau) and the joint
+ * k that dominates its mode, lambda = -c/2 + i sqrt(mu - c^2/4) with c = mu D_J,k / K_J,k (the joint
+ * damper over the same inertia as the spring). Returns the joint, or -1 when the ABA fails. */
+static int link_mode(Model *m, double *lr, double *li)
+{
+    const double *r = m->r;
+    const double zero[3] = {0.0, 0.0, 0.0}, qd[NJ] = {0.0};
+    double v[NJ], tau[NJ], w[NJ], mu = 0.0;
+    int k, it, big = 0;
+    for (k = 0; k < NJ; ++k) {
+        v[k] = 1.0;
+    }
+    for (it = 0; it < 200; ++it) {
+        double norm = 0.0;
+        for (k = 0; k < NJ; ++k) {
+            tau[k] = r[R_joint_stiffness + k] * v[k];
+        }
+        if (lwr_forward_dynamics_links(plant_links(m), &r[R_q0], qd, tau, zero, w) != 0) {
+            return -1;
+        }
+        for (k = 0; k < NJ; ++k) {
+            norm = fmax(norm, fabs(w[k]));
+        }
+        big = 0;
+        for (k = 0; k < NJ; ++k) {
+            v[k] = w[k] / norm;
+            big = fabs(v[k]) > fabs(v[big]) ? k : big;
+        }
+        mu = norm;
+    }
+    {
+        const double c = mu * r[R_joint_damping + big] / r[R_joint_stiffness + big];
+        *lr = -0.5 * c;
+        *li = sqrt(fmax(0.0, mu - 0.25 * c * c));
+    }
+    return big;
+}
+
+/* Co-Simulation: warns when h_internal is beyond the integrator's stability limit. Both integrators
+ * integrate the stiffest link-side mode (the joint springs on the links, link_mode) with RK4's
+ * weights; classical RK4 also the motor-side friction near zero speed, a real mode of rate
+ * (friction_scale (f_c / v_s + f_v) + D_J) / B (RK4's limit 2.785 on the negative real axis), which
+ * the exponential RK4 integrates exactly (integrator = 1). From the parameters and q0 alone; the step
+ * checked is h_internal or the tick interval, whichever is shorter. */
 static void check_step(Model *m)
 {
     const double *r = m->r;
-    int k;
-    for (k = 0; k < NJ; ++k) {
-        const double rate = (r[R_friction_scale] * (r[R_friction_coulomb + k] / r[R_friction_smoothing] +
-                                                    r[R_friction_viscous + k]) + r[R_joint_damping + k]) /
-                            r[R_rotor_inertia + k];
-        if (r[R_h_internal] * rate > 2.785) {
+    const double h = fmin(r[R_h_internal], 1.0 / r[R_control_rate]); /* the steps end at every tick */
+    double lr, li;
+    int k = link_mode(m, &lr, &li);
+    if (k >= 0 && h > rk4_limit(lr, li)) {
+        model_log(m, MODEL_LOG_WARNING,
+                  "internal step %g s (h_internal %g s, control_rate %g Hz) is beyond the stability limit %g s of the "
+                  "link-side mode of joint %d (%g %+gi 1/s at q0): Co-Simulation results will be wrong; use a smaller "
+                  "h_internal", h, r[R_h_internal], r[R_control_rate], rk4_limit(lr, li), k + 1,
+                  lr, li);
+        return;
+    }
+    if (m->i[I_integrator] == 1) {
+        return;
+    }
+    {
+        double worst = 0.0;
+        int joint = 0;
+        for (k = 0; k < NJ; ++k) { /* the stiffest joint's friction, the one that sets the limit */
+            const double rate = (r[R_friction_scale] * (r[R_friction_coulomb + k] / r[R_friction_smoothing] +
+                                                        r[R_friction_viscous + k]) + r[R_joint_damping + k]) /
+                                r[R_rotor_inertia + k];
+            if (rate > worst) {
+                worst = rate;
+                joint = k;
+            }
+        }
+        if (h * worst > 2.785) {
             model_log(m, MODEL_LOG_WARNING,
-                      "h_internal = %g s is beyond the RK4 stability limit %g s of joint %d's motor friction "
-                      "(rate %g 1/s): Co-Simulation results will be wrong; use a smaller h_internal",
-                      r[R_h_internal], 2.785 / rate, k + 1, rate);
-            return;
+                      "internal step %g s (h_internal %g s, control_rate %g Hz) is beyond the RK4 stability limit %g s "
+                      "of joint %d's motor friction (rate %g 1/s): Co-Simulation results will be wrong; use a smaller "
+                      "h_internal or integrator = 1", h, r[R_h_internal], r[R_control_rate], 2.785 / worst, joint + 1,
+                      worst);
         }
     }
 }
@@ -492,4 +586,133 @@ int model_event_indicators(Model *m, double *z)
 {
     lwr_limit_indicators(&m->r[R_q], &m->r[R_qd], z);
     return 0;
+}
+
+/* ------------------------------------------------------------------ Co-Simulation step */
+
+/* phi_1, phi_2, phi_3 of z <= 0 (phi_k(z) = sum_j z^j / (j + k)!) and e = exp(z): the recurrence
+ * phi_(k+1) = (phi_k - 1/k!) / z where it does not cancel, the series near 0 where it would. */
+static void phis(double z, double *e, double p[3])
+{
+    int k, j;
+    *e = exp(z);
+    if (fabs(z) >= 0.5) {
+        p[0] = (*e - 1.0) / z;
+        p[1] = (p[0] - 1.0) / z;
+        p[2] = (p[1] - 0.5) / z;
+        return;
+    }
+    for (k = 0; k < 3; ++k) {
+        double term = 1.0, sum = 0.0;
+        for (j = 1; j <= k + 1; ++j) {
+            term /= (double)j; /* 1 / (k + 1)! */
+        }
+        for (j = 0; j < 16; ++j) { /* |z| < 0.5: the 16th term is below 1e-17 of the first */
+            sum += term;
+            term *= z / (double)(j + k + 2);
+        }
+        p[k] = sum;
+    }
+}
+
+/* The stiff part of the motor-side equations, linearised at the motor rates thd: the per-joint
+ * rate -(friction_scale (f_c / v_s sech^2(thd / v_s) + f_v) + D_J) / B, 1/s. */
+static void friction_rates(const Model *m, const double *thd, double L[NJ])
+{
+    const double *r = m->r;
+    const double fs = r[R_friction_scale], vs = r[R_friction_smoothing];
+    int k;
+    for (k = 0; k < NJ; ++k) {
+        const double th = tanh(thd[k] / vs);
+        L[k] = -(fs * (r[R_friction_coulomb + k] / vs * (1.0 - th * th) + r[R_friction_viscous + k]) +
+                 r[R_joint_damping + k]) / r[R_rotor_inertia + k];
+    }
+}
+
+/* The non-stiff part n = f(t, y) - L y (L acting on the motor rates only). */
+static int nonstiff(Model *m, double t, const double *y, const double L[NJ], double *n)
+{
+    int k;
+    if (model_derivatives(m, t, y, n) != 0) {
+        return -1;
+    }
+    for (k = 0; k < NJ; ++k) {
+        n[3 * NJ + k] -= L[k] * y[3 * NJ + k];
+    }
+    return 0;
+}
+
+/* Coefficients of one ETDRK4 step of length h per state: e2 = exp(z/2), p2 = h/2 phi_1(z/2), e = exp(z),
+ * f1 = h (phi_1 - 3 phi_2 + 4 phi_3), f2 = 2 h (phi_2 - 2 phi_3), f3 = h (4 phi_3 - phi_2), z = h L
+ * (L = 0, RK4's weights, for every state but the motor rates). */
+typedef struct {
+    double e2[N_STATES], p2[N_STATES], e[N_STATES], f1[N_STATES], f2[N_STATES], f3[N_STATES];
+} EtdCoefficients;
+
+static void etd_coefficients(const double L[NJ], double h, EtdCoefficients *c)
+{
+    int j;
+    for (j = 0; j < N_STATES; ++j) {
+        double p[3], e;
+        if (j < 3 * NJ) {
+            c->e2[j] = 1.0, c->p2[j] = 0.5 * h, c->e[j] = 1.0;
+            c->f1[j] = h / 6.0, c->f2[j] = h / 3.0, c->f3[j] = h / 6.0;
+            continue;
+        }
+        phis(0.5 * h * L[j - 3 * NJ], &e, p);
+        c->e2[j] = e;
+        c->p2[j] = 0.5 * h * p[0];
+        phis(h * L[j - 3 * NJ], &e, p);
+        c->e[j] = e;
+        c->f1[j] = h * (p[0] - 3.0 * p[1] + 4.0 * p[2]);
+        c->f2[j] = 2.0 * h * (p[1] - 2.0 * p[2]);
+        c->f3[j] = h * (4.0 * p[2] - p[1]);
+    }
+}
+
+/* One step of Cox and Matthews' exponential RK4 (J. Comput. Phys. 176, 2002, eq. 26-29) for
+ * x' = L x + n(x), L the friction rates of the motor rates frozen at the step's start and n the rest
+ * of f: classical RK4 for the other states, the stiff friction mode integrated exactly (A-stable in it,
+ * and a steady state of f is one of the step). */
+static int etdrk4_step(Model *m, double t, double h, double *x)
+{
+    double L[NJ], n0[N_STATES], na[N_STATES], nb[N_STATES], nc[N_STATES];
+    double a[N_STATES], b[N_STATES], c[N_STATES];
+    EtdCoefficients k;
+    int j;
+    friction_rates(m, x + 3 * NJ, L);
+    etd_coefficients(L, h, &k);
+    if (nonstiff(m, t, x, L, n0) != 0) {
+        return -1;
+    }
+    for (j = 0; j < N_STATES; ++j) {
+        a[j] = k.e2[j] * x[j] + k.p2[j] * n0[j];
+    }
+    if (nonstiff(m, t + 0.5 * h, a, L, na) != 0) {
+        return -1;
+    }
+    for (j = 0; j < N_STATES; ++j) {
+        b[j] = k.e2[j] * x[j] + k.p2[j] * na[j];
+    }
+    if (nonstiff(m, t + 0.5 * h, b, L, nb) != 0) {
+        return -1;
+    }
+    for (j = 0; j < N_STATES; ++j) {
+        c[j] = k.e2[j] * a[j] + k.p2[j] * (2.0 * nb[j] - n0[j]);
+    }
+    if (nonstiff(m, t + h, c, L, nc) != 0) {
+        return -1;
+    }
+    for (j = 0; j < N_STATES; ++j) {
+        x[j] = k.e[j] * x[j] + k.f1[j] * n0[j] + k.f2[j] * (na[j] + nb[j]) + k.f3[j] * nc[j];
+    }
+    return 0;
+}
+
+int model_do_step(Model *m, double t_end)
+{
+    if (m->i[I_integrator] == 1) {
+        return model_integrate_fixed(m, t_end, m->r[R_h_internal], etdrk4_step);
+    }
+    return model_integrate_rk4(m, t_end, m->r[R_h_internal]);
 }

@@ -161,6 +161,12 @@ int model_check_derivatives(Model *m, double t, const double *dx);
  * the end point is met exactly; sub-step k starts at t0 + k h. Checks the states stay finite. */
 int model_integrate_rk4(Model *m, double t_end, double h);
 
+/* One fixed step of a one-step method: x (N_STATES) from t to t + h in place. 0 on success. */
+typedef int (*ModelStep)(Model *m, double t, double h, double *x);
+
+/* As model_integrate_rk4 with the one-step method `step` (for a plant's own cs_step "model"). */
+int model_integrate_fixed(Model *m, double t_end, double h, ModelStep step);
+
 /* ---- functions each plant implements (model.c) ---- */
 
 /* Called once after the instance is created; may allocate m->user with m->alloc. 0 on success. */

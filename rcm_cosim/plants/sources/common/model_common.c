@@ -239,6 +239,17 @@ static int rk4_step(Model *m, double t, double h, double *x)
 int model_integrate_rk4(Model *m, double t_end, double h)
 {
 #if N_STATES > 0
+    return model_integrate_fixed(m, t_end, h, rk4_step);
+#else
+    (void)h;
+    m->time = t_end;
+    return 0;
+#endif
+}
+
+int model_integrate_fixed(Model *m, double t_end, double h, ModelStep step)
+{
+#if N_STATES > 0
     const double t0 = m->time;
     const double span = t_end - t0;
     double x[N_STATES];
@@ -267,7 +278,7 @@ int model_integrate_rk4(Model *m, double t_end, double h)
         const double ta = t0 + (double)k * h;
         const double tb = (k + 1 == n) ? t_end : t0 + (double)(k + 1) * h;
         m->time = ta; /* so messages name the sub-step's time */
-        if (rk4_step(m, ta, tb - ta, x) != 0) {
+        if (step(m, ta, tb - ta, x) != 0) {
             m->time = t0;
             return -1;
         }
@@ -280,6 +291,7 @@ int model_integrate_rk4(Model *m, double t_end, double h)
     model_set_states(m, x);
 #else
     (void)h;
+    (void)step;
 #endif
     m->time = t_end;
     return 0;
