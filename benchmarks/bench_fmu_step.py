@@ -43,6 +43,7 @@ import time
 from pathlib import Path
 
 from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
 from rcm_cosim.plants.build import build_fmu, fmu_path
@@ -133,11 +134,19 @@ def rk4_step(name: str) -> float:
     return float(next(v.start for v in md.modelVariables if v.name == "h_internal"))
 
 
+def _max_difference(a: list | None, b: list | None) -> float:
+    """Max |a - b| over two recorded runs (rows of values); inf when either run failed."""
+    if a is None or b is None:
+        return math.inf
+    return max(abs(x - y) for ra, rb in zip(a, b) for x, y in zip(ra, rb))
+
+
 def accuracy(paths: dict, stop_time: float, h: float, refine: int, amplitude: float = 0.05,
              friction_scale: float = 1.0) -> dict[str, tuple[float, float]]:
     """Per arm: max |q - q_ref| and |theta - theta_ref| [rad] over all steps and joints of this tree's FMU
     at its defaults against a reference run with classical RK4 at ``rk4_step(name) / refine`` (the integration
-    error), and against the FMU of ``paths`` at its defaults (the change of the outputs between the two builds);
+    error), and against the FMU of ``paths`` at its defaults (the change of the outputs between the two builds;
+    inf where a run failed, with its error printed);
     ``amplitude`` [rad] of the sine command, ``friction_scale`` [1] on every run."""
     out = {}
     for name in ARMS:
@@ -151,11 +160,13 @@ def accuracy(paths: dict, stop_time: float, h: float, refine: int, amplitude: fl
             try:
                 runs[key] = []
                 run_slave(path, unzipdir, stop_time, h, h_int, record=runs[key], start=start, amplitude=amplitude)
+            except FMICallException as exc:  # e.g. RK4 beyond its stability limit: the state turned non-finite
+                print(f"  {name} ({key} run) failed: {exc}")
+                runs[key] = None
             finally:
                 shutil.rmtree(unzipdir, ignore_errors=True)
-        x = {k: [v for row in rows for v in row] for k, rows in runs.items()}
-        out[name] = (max(abs(a - b) for a, b in zip(x["default"], x["reference"])),
-                     max(abs(a - b) for a, b in zip(x["default"], x["other"])))
+        out[name] = (_max_difference(runs["default"], runs["reference"]),
+                     _max_difference(runs["default"], runs["other"]))
     return out
 
 
