@@ -253,8 +253,8 @@ def main(argv=None) -> None:
         with tempfile.TemporaryDirectory() as tmp:
             result = accuracy(build_baseline(args.baseline, Path(tmp)), args.stop_time, 1e-3, args.accuracy,
                               args.amplitude, args.friction_scale)
-        print(f"{args.stop_time:g} s of the {args.amplitude:g} rad sine command, 1 ms steps; max |dq| and |dtheta| over all steps and "
-              "joints, rad")
+        print(f"{args.stop_time:g} s of the {args.amplitude:g} rad sine command, 1 ms steps; max |dq| and |dtheta| "
+              "over all steps and joints, rad")
         for name, (err, change) in result.items():
             print(f"  {name}: defaults vs RK4 at {rk4_step(name):.4g} s / {args.accuracy}: {err:.3e}; "
                   f"this tree vs baseline {args.baseline} (both default): {change:.3e}")

@@ -369,7 +369,8 @@ static double rk4_limit(double lr, double li)
 /* The stiffest link-side mode at q0 with the motors held, an estimate: the largest eigenvalue mu of
  * M(q0)^-1 K_J (power iteration; the ABA at zero rates and zero gravity gives M^-1 tau) and the joint
  * k that dominates its mode, lambda = -c/2 + i sqrt(mu - c^2/4) with c = mu D_J,k / K_J,k (the joint
- * damper over the same inertia as the spring). Returns the joint, or -1 when the ABA fails. */
+ * damper over the same inertia as the spring; approximate, as D_J is not proportional to K_J). Returns
+ * the joint, or -1 when the ABA fails. */
 static int link_mode(Model *m, double *lr, double *li)
 {
     const double *r = m->r;
@@ -399,8 +400,9 @@ static int link_mode(Model *m, double *lr, double *li)
     }
     {
         const double c = mu * r[R_joint_damping + big] / r[R_joint_stiffness + big];
-        *lr = -0.5 * c;
-        *li = sqrt(fmax(0.0, mu - 0.25 * c * c));
+        const double d = mu - 0.25 * c * c;
+        *lr = d >= 0.0 ? -0.5 * c : -0.5 * c - sqrt(-d); /* overdamped: the faster of the two real roots */
+        *li = d >= 0.0 ? sqrt(d) : 0.0;
     }
     return big;
 }
