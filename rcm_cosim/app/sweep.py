@@ -266,6 +266,11 @@ def _prepare(sweep: Sweep, out: Path, runs: list, resume: bool) -> dict:
                             f"{before.get('overrides') or 'no overrides'}; its file or overrides differ from "
                             f"{sweep.source} with {sweep.overrides or 'no overrides'}); give the same sweep and "
                             f"options, or another --out")
+    return _finished_on_disk(out, runs)
+
+
+def _finished_on_disk(out: Path, runs: list) -> dict:
+    """The rows of the runs whose folder holds their ``run.json`` (written by the run as it ends)."""
     done = {}
     for r in runs:
         try:
@@ -396,6 +401,10 @@ def run_sweep(sweep: Sweep, out_dir, workers: int | None = None, scheduler: str 
             with connect(workers, scheduler, client, scratch=out / SCRATCH) as c:
                 _submit_all(c, todo, scenarios, out, keep_signals, tables, on_progress, len(runs))
         except KeyboardInterrupt as exc:
+            # a run that ended just before the interruption has its run.json on disk before its result
+            # reaches this client: the tables take those too, so that they list every finished run
+            for index, row in _finished_on_disk(out, todo).items():
+                tables.rows.setdefault(index, row)
             tables.write()
             exc.finished = f"{len(tables.rows)} of {len(runs)} runs"
             exc.partial_dir = out
