@@ -112,17 +112,17 @@ def _kill_when_running(client, prefix: str, killed: list, timeout: float = 60.0)
         for address, keys in client.processing().items():
             if any(str(k).startswith(prefix) for k in keys):
                 pid = client.run(os.getpid, workers=[address])[address]
-                time.sleep(0.5)  # into the run itself
+                time.sleep(0.2)  # into the run itself
                 os.kill(pid, signal.SIGKILL)
-                killed.append(address)
+                killed.append((address, time.time()))
                 return
         time.sleep(0.05)
 
 
 def test_a_killed_workers_run_is_retried_on_another_worker(client, tmp_path):
-    # run 1 is long (3 s of simulated time): its worker is killed while it runs
+    # run 1 is long (20 s of simulated time, a few s of wall time): its worker is killed while it runs
     text = FOUR.replace('[grid]\n"controller.kind" = ["mpc", "mpc-fuzzy"]',
-                        '[grid]\n"run.stop_time" = [0.1, 3.0]').replace('"run.stop_time" = 0.1\n[grid]', '[grid]')
+                        '[grid]\n"run.stop_time" = [0.1, 20.0]').replace('"run.stop_time" = 0.1\n[grid]', '[grid]')
     text = text.replace("samples = 2", "samples = 1")
     sweep = parse_sweep(text, "kill.toml")
     killed = []
@@ -133,7 +133,11 @@ def test_a_killed_workers_run_is_retried_on_another_worker(client, tmp_path):
     assert killed, "the long run was never seen running"
     long_run = out.rows[1]
     assert long_run["status"] == "ok", long_run["message"]
-    assert long_run["worker"] != killed[0]  # finished elsewhere (another worker, or the restarted one)
+    # it was processing on the killed worker's process (the watcher saw it there) and still ended ok, so it
+    # was run again: on the other worker, or on the restarted one, which the nanny may bring back at the same
+    # address (so the address alone does not tell)
+    kill_time = killed[0][1]
+    assert (engine.run_folder(tmp_path, 1) / engine.RECORD).stat().st_mtime > kill_time  # it ended after the kill
     assert json.loads((engine.run_folder(tmp_path, 1) / "summary.json").read_text())["rmse_traj_mm"] == \
         long_run["rmse_traj_mm"]
     client.wait_for_workers(2, timeout=60)  # the nanny restarts the killed one for the next tests
