@@ -28,12 +28,12 @@ README = ROOT / "README.md"
 NOT_RUN = {
     "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' && .venv/bin/rcm-cosim run --out out/breathing":
         "the README's set-up: creates a venv and installs the package (its run part is the first run example)",
-    "rcm-cosim table1 --out out/table1": "about 30 minutes on 2 cores (308 runs: every case and the extras on both plants, 10 seeds); the "
+    "rcm-cosim table1 --out out/table1": "about 5 minutes on 2 cores (308 runs: every case and the extras on both plants, 10 seeds); the "
                                          "--stop-time 0.3 --no-extras --seeds 2 example runs the same code",
-    "rcm-cosim report --out reports": "about 40 minutes (Table 1 on both plants over 10 seeds, and the stability study)",
-    ".venv/bin/rcm-cosim report --out reports": "about 40 minutes (Table 1 on both plants over 10 seeds, and the stability study)",
-    "rcm-cosim report --out reports/": "about 40 minutes (Table 1 on both plants over 10 seeds, and the stability study)",
-    "rcm-cosim report": "about 40 minutes (Table 1 on both plants over 10 seeds, and the stability study)",
+    "rcm-cosim report --out reports": "about 11 minutes (Table 1 on both plants over 10 seeds, the stability study, the robustness sweep)",
+    ".venv/bin/rcm-cosim report --out reports": "about 11 minutes (Table 1 on both plants over 10 seeds, the stability study, the robustness sweep)",
+    "rcm-cosim report --out reports/": "about 11 minutes (Table 1 on both plants over 10 seeds, the stability study, the robustness sweep)",
+    "rcm-cosim report": "about 11 minutes (Table 1 on both plants over 10 seeds, the stability study, the robustness sweep)",
     "rcm-cosim report --only stability --out reports-stability":
         "several minutes: tuning at 1 ms and 10 ms, both planes, co-simulated cross-checks",
     "rcm-cosim analyse experiment-two-sine --out out/analysis": "a few minutes: tuning and the cross-checks",
