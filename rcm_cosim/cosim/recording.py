@@ -221,19 +221,27 @@ class Recording:
         if self._np == 0:
             return
         rows = self._pending[: self._np]
+        first = self._n - self._np
         if self._proc is not None:
+            data = rows.tobytes()
+            # marked sent before the write: a signal's exception inside write() or flush() (blocked on a
+            # full pipe) leaves the bytes in the pipe's buffer, which close() delivers; left pending, the
+            # rows were written twice (a whole chunk duplicated in signals.csv)
+            self._np = 0
             try:
-                self._proc.stdin.write(rows.tobytes())
+                self._proc.stdin.write(data)
                 self._proc.stdin.flush()
             except (BrokenPipeError, OSError) as exc:
                 self._writer_failed(exc)
         elif self._file is not None:
             fmt = self._fmt
-            self._file.write("".join([fmt % tuple(r) for r in rows.tolist()]))
+            text = "".join([fmt % tuple(r) for r in rows.tolist()])
+            self._np = 0  # as above: the text is written whole by this one call
+            self._file.write(text)
             self._file.flush()
-        self._keep(rows, self._n - self._np)
-        self._last_time = float(rows[-1, 0])
         self._np = 0
+        self._last_time = float(rows[-1, 0])
+        self._keep(rows, first)
         for observe in self.observers:
             observe(self, rows)
 
